@@ -1,0 +1,276 @@
+"""Typed configuration: every default and every validation rule of the core lives here.
+
+Sections are frozen dataclasses; :class:`Config` groups them. Dotted names (``model.min_depth``,
+``loss.geometric_weight`` ...) address fields from YAML, ROS parameters and the CLI, and every
+validation error names the dotted field it is about.
+
+Two named model presets exist: :func:`ModelConfig.authors_kitti` (the authors' released KITTI
+odometry checkpoints: Euler parameterisation, their half-pixel warp, ~30 m depth unit) and the
+default :class:`ModelConfig` (our models: SE(3) exponential, exact warp, metres). Two loss presets
+exist: :func:`LossConfig.paper` (default) and :func:`LossConfig.authors_code`; see DESIGN.md §1.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+import enum
+from typing import Any, Dict, Mapping
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the dotted field."""
+
+
+class Parameterisation(str, enum.Enum):
+    """How a pose 6-vector ``xi`` = [t, r] becomes a transform, and how corrections combine.
+
+    Both accumulate corrections additively in the 6-vector (``xi = sum_i dxi_i``).
+    ``SE3_EXP`` maps it with the SE(3) exponential (our models); ``EULER_ADDITIVE`` with the
+    authors' ``pose_vec2mat`` (their checkpoints).
+    """
+
+    SE3_EXP = 'se3_exp'
+    EULER_ADDITIVE = 'euler_additive'
+
+
+class WarpConventionName(str, enum.Enum):
+    """Recorded sampling convention (see :mod:`tcsfm_ros.core.geometry.warp`)."""
+
+    EXACT = 'exact'
+    AUTHORS = 'authors'
+
+
+def _enum_field(section: str, name: str, enum_type, value):
+    try:
+        return enum_type(value)
+    except ValueError:
+        allowed = ', '.join(repr(m.value) for m in enum_type)
+        raise ConfigError(f'{section}.{name}: {value!r} is not one of {allowed}') from None
+
+
+def _require(condition: bool, section: str, name: str, message: str, value):
+    if not condition:
+        raise ConfigError(f'{section}.{name}: {message}, got {value!r}')
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network architecture and output interpretation (embedded in every checkpoint).
+
+    Attributes:
+        image_height, image_width: network input size in pixels (multiples of 32).
+        encoder_width: ResNet18 base width (64 = the standard network, 32 = narrow).
+        egomotion_channels: output channels of the seven egomotion convolutions.
+        min_depth, max_depth: depth range of the disparity head, in ``depth_unit_m`` units.
+        depth_unit_m: metres per network depth/translation unit (1 for ours, 30 for theirs).
+        pose_scale: multiplier on the egomotion output (authors 0.01 in 30 m units; 0.3 in
+            metres is the same output range).
+        parameterisation: see :class:`Parameterisation`.
+        warp_convention: see :class:`WarpConventionName`.
+
+    """
+
+    image_height: int = 192
+    image_width: int = 640
+    encoder_width: int = 64
+    egomotion_channels: tuple = (16, 32, 64, 128, 256, 256, 256)
+    min_depth: float = 1.0
+    max_depth: float = 80.0
+    depth_unit_m: float = 1.0
+    pose_scale: float = 0.3
+    parameterisation: Parameterisation = Parameterisation.SE3_EXP
+    warp_convention: WarpConventionName = WarpConventionName.EXACT
+
+    def __post_init__(self):
+        """Validate every field."""
+        s = 'model'
+        for name in ('image_height', 'image_width'):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and value > 0 and value % 32 == 0, s, name,
+                     'must be a positive multiple of 32', value)
+        _require(isinstance(self.encoder_width, int) and self.encoder_width >= 8
+                 and self.encoder_width % 2 == 0, s, 'encoder_width',
+                 'must be an even integer >= 8', self.encoder_width)
+        channels = tuple(self.egomotion_channels)
+        _require(len(channels) == 7 and all(isinstance(c, int) and c > 0 for c in channels),
+                 s, 'egomotion_channels', 'must be seven positive integers', channels)
+        object.__setattr__(self, 'egomotion_channels', channels)
+        _require(0.0 < self.min_depth < self.max_depth < float('inf'), s, 'min_depth',
+                 f'must satisfy 0 < min_depth < max_depth (max_depth={self.max_depth})',
+                 self.min_depth)
+        _require(self.depth_unit_m > 0.0, s, 'depth_unit_m', 'must be positive',
+                 self.depth_unit_m)
+        _require(self.pose_scale > 0.0, s, 'pose_scale', 'must be positive', self.pose_scale)
+        object.__setattr__(self, 'parameterisation', _enum_field(
+            s, 'parameterisation', Parameterisation, self.parameterisation))
+        object.__setattr__(self, 'warp_convention', _enum_field(
+            s, 'warp_convention', WarpConventionName, self.warp_convention))
+
+    @classmethod
+    def authors_kitti(cls) -> 'ModelConfig':
+        """The authors' KITTI odometry checkpoints (run_mono_exps_kitti.sh)."""
+        return cls(image_height=192, image_width=640, encoder_width=64,
+                   min_depth=0.06, max_depth=2.67, depth_unit_m=30.0, pose_scale=0.01,
+                   parameterisation=Parameterisation.EULER_ADDITIVE,
+                   warp_convention=WarpConventionName.AUTHORS)
+
+
+@dataclass(frozen=True)
+class EgomotionConfig:
+    """Feedback-coupled egomotion.
+
+    Attributes:
+        iterations: pose-network passes (4 on KITTI; pass i > 1 sees the re-synthesised source).
+        average_forward_inverse: combine the forward and the negated inverse estimate.
+
+    """
+
+    iterations: int = 4
+    average_forward_inverse: bool = True
+
+    def __post_init__(self):
+        """Validate every field."""
+        _require(isinstance(self.iterations, int) and 1 <= self.iterations <= 32, 'egomotion',
+                 'iterations', 'must be an integer in 1..32', self.iterations)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The self-supervised objective (DESIGN.md §1 table); weights are dimensionless.
+
+    Attributes:
+        preset: name of the preset the values came from (``paper`` / ``authors_code`` /
+            ``custom``); informational, recorded in checkpoints.
+        l1_weight, ssim_weight: photometric mix ``l1*|I'-I| + ssim*(1-SSIM)/2``.
+        smoothness_weight: edge-aware smoothness on mean-normalised disparity.
+        smoothness_on_sources: also apply smoothness to the source disparities.
+        geometric_weight: SC-SfMLearner geometric consistency (0 disables).
+        self_discovered_mask: weight the photometric term by ``1 - depth inconsistency``.
+        automask: monodepth2 identity automask with minimum reprojection over sources.
+        inverse_weight: weight of the inverse (target->source) reconstruction term.
+        inverse_l1_automask: the authors' L1-only automask on the inverse term.
+        inverse_min_pixels: the inverse term is 0 when no more than this many pixels survive.
+        pose_consistency_weight: weight of ``|xi_fwd + xi_inv|``.
+        supervised_depth_weight: optional L1 on log depth against ground truth (0 = purely
+            self-supervised; used only when a sample carries ground-truth depth).
+
+    """
+
+    preset: str = 'paper'
+    l1_weight: float = 0.15
+    ssim_weight: float = 0.85
+    smoothness_weight: float = 0.05
+    smoothness_on_sources: bool = False
+    geometric_weight: float = 0.15
+    self_discovered_mask: bool = True
+    automask: bool = True
+    inverse_weight: float = 1.0
+    inverse_l1_automask: bool = False
+    inverse_min_pixels: int = 0
+    pose_consistency_weight: float = 0.0
+    supervised_depth_weight: float = 0.0
+
+    def __post_init__(self):
+        """Validate every field."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type is float or f.type == 'float':
+                _require(isinstance(value, (int, float)) and 0.0 <= value < float('inf'),
+                         'loss', f.name, 'must be a finite non-negative number', value)
+        _require(self.l1_weight + self.ssim_weight > 0.0, 'loss', 'l1_weight',
+                 'l1_weight + ssim_weight must be positive', self.l1_weight)
+        _require(isinstance(self.inverse_min_pixels, int) and self.inverse_min_pixels >= 0,
+                 'loss', 'inverse_min_pixels', 'must be a non-negative integer',
+                 self.inverse_min_pixels)
+
+    @classmethod
+    def paper(cls) -> 'LossConfig':
+        """The loss as the paper describes it (the default)."""
+        return cls()
+
+    @classmethod
+    def authors_code(cls) -> 'LossConfig':
+        """The loss of the authors' KITTI training script (run_mono_exps_kitti.sh)."""
+        return cls(preset='authors_code', smoothness_on_sources=True, geometric_weight=0.0,
+                   self_discovered_mask=False, automask=False, inverse_weight=0.3,
+                   inverse_l1_automask=True, inverse_min_pixels=10000,
+                   pose_consistency_weight=5.0)
+
+    @classmethod
+    def from_preset(cls, name: str) -> 'LossConfig':
+        """Return the named preset (``paper`` or ``authors_code``)."""
+        presets = {'paper': cls.paper, 'authors_code': cls.authors_code}
+        if name not in presets:
+            raise ConfigError(f'loss.preset: {name!r} is not one of {sorted(presets)}')
+        return presets[name]()
+
+
+@dataclass(frozen=True)
+class Config:
+    """All core sections."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    egomotion: EgomotionConfig = field(default_factory=EgomotionConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def to_dict(self) -> Dict[str, Dict[str, Any]]:
+        """Plain nested dict of built-in types (YAML/JSON/checkpoint safe)."""
+        out = {}
+        for section in dataclasses.fields(self):
+            values = {}
+            for f in dataclasses.fields(getattr(self, section.name)):
+                value = getattr(getattr(self, section.name), f.name)
+                if isinstance(value, enum.Enum):
+                    value = value.value
+                elif isinstance(value, tuple):
+                    value = list(value)
+                values[f.name] = value
+            out[section.name] = values
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> 'Config':
+        """Build from a nested mapping; unknown sections or fields raise :class:`ConfigError`.
+
+        A ``loss.preset`` key selects the preset the other ``loss`` keys override.
+        """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f'config must be a mapping of sections, got {type(data).__name__}')
+        sections = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(sections))
+        if unknown:
+            raise ConfigError(f'{unknown[0]}: unknown config section (known: {sorted(sections)})')
+        built = {}
+        for name, section_field in sections.items():
+            values = data.get(name) or {}
+            if not isinstance(values, Mapping):
+                raise ConfigError(f'{name}: must be a mapping of fields, got {values!r}')
+            section_type = section_field.default_factory().__class__
+            known = {f.name for f in dataclasses.fields(section_type)}
+            unknown = sorted(set(values) - known)
+            if unknown:
+                raise ConfigError(f'{name}.{unknown[0]}: unknown field (known: {sorted(known)})')
+            if section_type is LossConfig and 'preset' in values:
+                base = LossConfig.from_preset(values['preset'])
+                built[name] = dataclasses.replace(base, **values)
+            else:
+                try:
+                    built[name] = section_type(**values)
+                except TypeError as error:
+                    raise ConfigError(f'{name}: {error}') from None
+        return cls(**built)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> 'Config':
+        """Return a copy with dotted-name overrides applied (``{'egomotion.iterations': 1}``)."""
+        data = self.to_dict()
+        if 'loss.preset' in overrides:
+            # A new preset replaces all loss values; other loss.* overrides then apply on top.
+            data['loss'] = {'preset': overrides['loss.preset']}
+        for dotted, value in overrides.items():
+            section, _, name = dotted.partition('.')
+            if section not in data or not name:
+                raise ConfigError(f'{dotted}: not a <section>.<field> name')
+            known = {f.name for f in dataclasses.fields(getattr(self, section))}
+            if name not in known:
+                raise ConfigError(f'{dotted}: unknown field (known: {sorted(known)})')
+            data[section][name] = value
+        return Config.from_dict(data)

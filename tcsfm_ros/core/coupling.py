@@ -1,0 +1,129 @@
+"""Feedback-coupled (iterative) egomotion.
+
+Pass 1 sees ``[I_t, I_s]``; pass n > 1 sees ``[I_t * M, warp(I_s; D_t, xi^(n-1))]`` and predicts a
+correction that is added to the 6-vector: ``xi^n = xi^(n-1) + f_E(...)``. Because each later pass
+sees a cost map built from the current depth, the final pose depends on the depth (direct D->E
+coupling) and initial pose or scale errors are corrected.
+
+Frames: ``xi`` approximates ``log(target_T_source)``; the source is warped into the target with
+``source_T_target = M(-xi)``, ``M`` the parameterisation's vector-to-matrix map (the SE(3)
+exponential, or the authors' Euler map for which negation stands in for the inverse).
+"""
+
+from typing import List, NamedTuple, Optional
+
+import torch
+from torch import nn
+
+from tcsfm_ros.core.config import Parameterisation
+from tcsfm_ros.core.geometry import se3
+from tcsfm_ros.core.geometry.warp import inverse_warp, Warp, WarpConvention
+
+
+def vector_to_matrix(xi: torch.Tensor, parameterisation: Parameterisation) -> torch.Tensor:
+    """Map 6-vectors ``[...,6]`` to ``[...,4,4]`` with the model's parameterisation."""
+    if Parameterisation(parameterisation) is Parameterisation.SE3_EXP:
+        return se3.exp(xi)
+    return se3.euler_vec2mat(xi)
+
+
+def source_T_target_from_vector(xi: torch.Tensor,
+                                parameterisation: Parameterisation) -> torch.Tensor:
+    """The warp transform ``[B,4,4]`` (target camera -> source camera) for ``xi`` ``[B,6]``."""
+    return vector_to_matrix(-xi, parameterisation)
+
+
+def target_T_source_from_vector(xi: torch.Tensor,
+                                parameterisation: Parameterisation) -> torch.Tensor:
+    """The relative camera motion ``[B,4,4]`` (source camera -> target camera) for ``xi``.
+
+    Defined as the exact inverse of the warp transform, so that integrating it reproduces the
+    motion under which the network's view synthesis is photometrically consistent (for
+    ``se3_exp`` this equals ``exp(xi)``).
+    """
+    return se3.inverse(source_T_target_from_vector(xi, parameterisation))
+
+
+class EgomotionEstimate(NamedTuple):
+    """Result of :func:`iterative_egomotion`.
+
+    Attributes:
+        xi: ``[B,6]`` accumulated pose vector after the last pass.
+        xi_per_pass: list of ``[B,6]``, the accumulated vector after passes 1..N.
+        warp: the :class:`Warp` of the source with the final ``xi`` (None if not requested).
+
+    """
+
+    xi: torch.Tensor
+    xi_per_pass: List[torch.Tensor]
+    warp: Optional[Warp]
+
+
+def iterative_egomotion(network: nn.Module, target: torch.Tensor, source: torch.Tensor,
+                        target_depth: torch.Tensor, k: torch.Tensor, iterations: int,
+                        parameterisation: Parameterisation, convention: WarpConvention,
+                        final_warp: bool = True) -> EgomotionEstimate:
+    """Run ``iterations`` feedback-coupled pose passes.
+
+    Args:
+        network: egomotion network ``[B,6,H,W] -> [B,6]``.
+        target: ``[B,3,H,W]`` target image in [0,1].
+        source: ``[B,3,H,W]`` source image in [0,1].
+        target_depth: ``[B,1,H,W]`` target depth (unit of the model's translation).
+        k: ``[B,3,3]`` intrinsics at this resolution.
+        iterations: number of passes N >= 1.
+        parameterisation: vector-to-matrix map (see :mod:`tcsfm_ros.core.config`).
+        convention: warp sampling convention of the model.
+        final_warp: also warp the source with the final estimate (what the loss needs).
+
+    Gradients flow through all passes (nothing is detached), as in training.
+
+    """
+    if iterations < 1:
+        raise ValueError(f'iterations must be >= 1, got {iterations}')
+    xi = network(torch.cat([target, source], dim=1))
+    per_pass = [xi]
+    for _ in range(iterations - 1):
+        warp = inverse_warp(source, target_depth,
+                            source_T_target_from_vector(xi, parameterisation), k, convention)
+        xi = xi + network(torch.cat([target * warp.valid, warp.image], dim=1))
+        per_pass.append(xi)
+    warp = None
+    if final_warp:
+        warp = inverse_warp(source, target_depth,
+                            source_T_target_from_vector(xi, parameterisation), k, convention)
+    return EgomotionEstimate(xi, per_pass, warp)
+
+
+def forward_inverse_egomotion(network: nn.Module, target: torch.Tensor, source: torch.Tensor,
+                              target_depth: torch.Tensor, source_depth: torch.Tensor,
+                              k: torch.Tensor, iterations: int,
+                              parameterisation: Parameterisation, convention: WarpConvention,
+                              final_warp: bool = True):
+    """Run the forward (source into target) and inverse (target into source) directions.
+
+    Both directions are batched into one network call per pass (``[fwd; inv]`` along the batch;
+    GroupNorm keeps the samples independent). The inverse direction swaps the images and uses
+    the source depth. Shapes as :func:`iterative_egomotion`; returns ``(forward, inverse)``
+    :class:`EgomotionEstimate` s.
+    """
+    batch = target.shape[0]
+    both = iterative_egomotion(
+        network, torch.cat([target, source]), torch.cat([source, target]),
+        torch.cat([target_depth, source_depth]), torch.cat([k, k]), iterations,
+        parameterisation, convention, final_warp)
+
+    def half(part: slice) -> EgomotionEstimate:
+        warp = None
+        if both.warp is not None:
+            warp = Warp(both.warp.image[part], both.warp.valid[part],
+                        both.warp.projected_depth[part], both.warp.grid[part],
+                        both.warp.convention)
+        return EgomotionEstimate(both.xi[part], [x[part] for x in both.xi_per_pass], warp)
+
+    return half(slice(0, batch)), half(slice(batch, 2 * batch))
+
+
+def combine_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor) -> torch.Tensor:
+    """Average the forward estimate with the negated inverse one: ``(xi_f - xi_i) / 2`` ``[B,6]``."""
+    return 0.5 * (xi_forward - xi_inverse)

@@ -1,0 +1,64 @@
+"""Egomotion network: seven weight-standardised stride-2 convolutions with GroupNorm.
+
+Parameter names follow the authors' ``pose_model`` (flow_type = none, 6 input channels):
+``conv{1..7}.0`` (weight-standardised conv), ``conv{1..7}.1`` (GroupNorm), ``pose_pred``.
+"""
+
+from typing import Sequence
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+from tcsfm_ros.core.networks.depth import INPUT_MEAN, INPUT_STD
+
+KERNELS = (7, 5, 3, 3, 3, 3, 3)
+AUTHORS_CHANNELS = (16, 32, 64, 128, 256, 256, 256)
+
+
+class WSConv2d(nn.Conv2d):
+    """Conv2d with weight standardisation per output filter.
+
+    ``w_hat[o] = (w[o] - mean(w[o])) / (std(w[o] - mean(w[o])) + 1e-5)``, the std with the N-1
+    denominator over (in, kh, kw); the bias is added unchanged.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Convolve ``[B,C_in,H,W]`` with the standardised weight."""
+        w = self.weight
+        centred = w - w.mean(dim=(1, 2, 3), keepdim=True)
+        std = centred.reshape(w.shape[0], -1).std(dim=1, unbiased=True).reshape(-1, 1, 1, 1)
+        return F.conv2d(x, centred / (std + 1e-5), self.bias, self.stride, self.padding,
+                        self.dilation, self.groups)
+
+
+class EgomotionNetwork(nn.Module):
+    """``xi = f_E([I_t, I_s])``: a 6-vector ``[B,6]`` = [t, r] from a 6-channel stack ``[B,6,H,W]``.
+
+    Channels 0-2 are the target RGB and 3-5 the (warped) source RGB, values in [0,1].
+    ``pose_scale`` multiplies the spatially averaged output (0.01 in the authors' models).
+    """
+
+    def __init__(self, channels: Sequence[int] = AUTHORS_CHANNELS, pose_scale: float = 0.01,
+                 groups: int = 16):
+        super().__init__()
+        if len(channels) != len(KERNELS):
+            raise ValueError(f'egomotion network needs {len(KERNELS)} channel widths, '
+                             f'got {list(channels)}')
+        in_channels = 6
+        for index, (out_channels, kernel) in enumerate(zip(channels, KERNELS), start=1):
+            block = nn.Sequential(
+                WSConv2d(in_channels, out_channels, kernel, 2, (kernel - 1) // 2, bias=True),
+                nn.GroupNorm(min(groups, out_channels), out_channels, eps=1e-5),
+                nn.ReLU(inplace=True))
+            setattr(self, f'conv{index}', block)
+            in_channels = out_channels
+        self.pose_pred = nn.Conv2d(in_channels, 6, 1, 1, 0, bias=True)
+        self.pose_scale = float(pose_scale)
+
+    def forward(self, stacked: torch.Tensor) -> torch.Tensor:
+        """Map ``[B,6,H,W]`` images in [0,1] to ``[B,6]`` pose vectors."""
+        x = (stacked - INPUT_MEAN) / INPUT_STD
+        for index in range(1, len(KERNELS) + 1):
+            x = getattr(self, f'conv{index}')(x)
+        return self.pose_scale * self.pose_pred(x).mean(dim=(2, 3))
