@@ -107,7 +107,7 @@ class ModelConfig:
 
     @classmethod
     def authors_kitti(cls) -> 'ModelConfig':
-        """The authors' KITTI odometry checkpoints (run_mono_exps_kitti.sh)."""
+        """Return the preset of the authors' KITTI odometry checkpoints."""
         return cls(image_height=192, image_width=640, encoder_width=64,
                    min_depth=0.06, max_depth=2.67, depth_unit_m=30.0, pose_scale=0.01,
                    parameterisation=Parameterisation.EULER_ADDITIVE,
@@ -184,12 +184,12 @@ class LossConfig:
 
     @classmethod
     def paper(cls) -> 'LossConfig':
-        """The loss as the paper describes it (the default)."""
+        """Return the loss as the paper describes it (the default)."""
         return cls()
 
     @classmethod
     def authors_code(cls) -> 'LossConfig':
-        """The loss of the authors' KITTI training script (run_mono_exps_kitti.sh)."""
+        """Return the loss of the authors' KITTI training script (run_mono_exps_kitti.sh)."""
         return cls(preset='authors_code', smoothness_on_sources=True, geometric_weight=0.0,
                    self_discovered_mask=False, automask=False, inverse_weight=0.3,
                    inverse_l1_automask=True, inverse_min_pixels=10000,

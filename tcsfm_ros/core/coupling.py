@@ -29,13 +29,13 @@ def vector_to_matrix(xi: torch.Tensor, parameterisation: Parameterisation) -> to
 
 def source_T_target_from_vector(xi: torch.Tensor,
                                 parameterisation: Parameterisation) -> torch.Tensor:
-    """The warp transform ``[B,4,4]`` (target camera -> source camera) for ``xi`` ``[B,6]``."""
+    """Return the warp transform ``[B,4,4]`` (target camera -> source camera) for ``[B,6]``."""
     return vector_to_matrix(-xi, parameterisation)
 
 
 def target_T_source_from_vector(xi: torch.Tensor,
                                 parameterisation: Parameterisation) -> torch.Tensor:
-    """The relative camera motion ``[B,4,4]`` (source camera -> target camera) for ``xi``.
+    """Return the relative camera motion ``[B,4,4]`` (source camera -> target camera).
 
     Defined as the exact inverse of the warp transform, so that integrating it reproduces the
     motion under which the network's view synthesis is photometrically consistent (for
@@ -125,5 +125,5 @@ def forward_inverse_egomotion(network: nn.Module, target: torch.Tensor, source: 
 
 
 def combine_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor) -> torch.Tensor:
-    """Average the forward estimate with the negated inverse one: ``(xi_f - xi_i) / 2`` ``[B,6]``."""
+    """Average the forward and the negated inverse estimate: ``(xi_f - xi_i) / 2``, ``[B,6]``."""
     return 0.5 * (xi_forward - xi_inverse)

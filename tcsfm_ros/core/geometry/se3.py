@@ -12,9 +12,15 @@ Conventions used throughout the project:
 
 import torch
 
-# Below this rotation angle (rad) the closed-form coefficients are replaced by their Taylor
-# series: the closed forms divide by theta^2 or theta^3 and lose all precision near zero.
-_SMALL_ANGLE = 1e-3
+
+def _small_angle(dtype: torch.dtype) -> float:
+    """Angle (rad) below which closed-form coefficients are replaced by Taylor series.
+
+    The closed forms cancel catastrophically near zero (1 - cos t loses ~-log10(t^2) digits);
+    the series (truncated after t^4) are accurate to < 1e-9 relative below 0.1 rad, which is
+    what float32 needs, and to < 1e-18 below 1e-3 rad for float64.
+    """
+    return 1e-3 if dtype == torch.float64 else 0.1
 
 
 def skew(v: torch.Tensor) -> torch.Tensor:
@@ -34,7 +40,7 @@ def _so3_coefficients(theta_sq: torch.Tensor):
     The small-angle branch is evaluated on a clamped argument so that neither branch produces
     NaN gradients (``torch.where`` backpropagates through both).
     """
-    small = theta_sq < _SMALL_ANGLE ** 2
+    small = theta_sq < _small_angle(theta_sq.dtype) ** 2
     safe_sq = torch.where(small, torch.ones_like(theta_sq), theta_sq)
     theta = torch.sqrt(safe_sq)
     a_big = torch.sin(theta) / theta
@@ -49,7 +55,7 @@ def _so3_coefficients(theta_sq: torch.Tensor):
 
 
 def so3_exp(omega: torch.Tensor) -> torch.Tensor:
-    """Rodrigues' formula: rotation vectors ``[...,3]`` (rad) to rotation matrices ``[...,3,3]``."""
+    """Rodrigues' formula: rotation vectors ``[...,3]`` (rad) to rotations ``[...,3,3]``."""
     theta_sq = (omega * omega).sum(-1)
     a, b, _ = _so3_coefficients(theta_sq)
     k = skew(omega)
@@ -72,17 +78,21 @@ def so3_log(rotation: torch.Tensor) -> torch.Tensor:
     ], dim=-1)
     eps = torch.finfo(rotation.dtype).eps
     near_pi = cos_theta < -0.99
-    theta = torch.acos(cos_theta.clamp(-1.0 + eps, 1.0 - eps))
-    sin_theta = torch.sin(theta)
-    small = theta < _SMALL_ANGLE
-    # theta / (2 sin theta), with its series 1/2 + theta^2/12 at small angles.
+    # atan2 of (sin, cos) keeps full precision at every angle, unlike acos near 0 and pi.
+    sin_theta = 0.5 * vee.norm(dim=-1)
+    theta = torch.atan2(sin_theta, cos_theta)
+    small = theta < _small_angle(rotation.dtype)
+    # theta / (2 sin theta), with its series at small angles.
     safe_sin = torch.where(small | near_pi, torch.ones_like(sin_theta), sin_theta)
-    factor = torch.where(small, 0.5 + theta * theta / 12.0, theta / (2.0 * safe_sin))
+    t2 = theta * theta
+    factor = torch.where(small, 0.5 + t2 / 12.0 + 7.0 * t2 * t2 / 720.0,
+                         theta / (2.0 * safe_sin))
     omega_regular = factor[..., None] * vee
     # Near pi: R + I = 2 cos^2 ... use the column of (R + I)/2 with the largest diagonal entry.
     sym = (rotation + rotation.transpose(-1, -2)) / 2.0
     eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device)
-    outer = (sym - cos_theta[..., None, None] * eye) / (1.0 - cos_theta[..., None, None]).clamp_min(eps)
+    one_minus_cos = (1.0 - cos_theta[..., None, None]).clamp_min(eps)
+    outer = (sym - cos_theta[..., None, None] * eye) / one_minus_cos
     diag = torch.diagonal(outer, dim1=-2, dim2=-1)
     index = diag.argmax(-1, keepdim=True)
     column = torch.gather(outer, -1, index[..., None, :].expand(*outer.shape[:-1], 1))[..., 0]
@@ -112,17 +122,17 @@ def exp(xi: torch.Tensor) -> torch.Tensor:
 
 
 def log(transform: torch.Tensor) -> torch.Tensor:
-    """SE(3) logarithm: transforms ``[...,4,4]`` to twists ``[...,6]`` = [t, r] (inverse of exp)."""
+    """SE(3) logarithm: transforms ``[...,4,4]`` to twists ``[...,6]`` = [t, r]."""
     rotation = transform[..., :3, :3]
     translation = transform[..., :3, 3]
     omega = so3_log(rotation)
     theta_sq = (omega * omega).sum(-1)
     a, b, _ = _so3_coefficients(theta_sq)
-    small = theta_sq < _SMALL_ANGLE ** 2
+    small = theta_sq < _small_angle(theta_sq.dtype) ** 2
     safe_sq = torch.where(small, torch.ones_like(theta_sq), theta_sq)
-    # V^-1 = I - K/2 + (1/theta^2) (1 - A / (2B)) K^2, series 1/12 + theta^2/720 near zero.
+    # V^-1 = I - K/2 + (1/theta^2) (1 - A / (2B)) K^2, with its series near zero.
     d_big = (1.0 - a / (2.0 * b)) / safe_sq
-    d = torch.where(small, 1.0 / 12.0 + theta_sq / 720.0, d_big)
+    d = torch.where(small, 1.0 / 12.0 + theta_sq / 720.0 + theta_sq * theta_sq / 30240.0, d_big)
     k = skew(omega)
     eye = torch.eye(3, dtype=transform.dtype, device=transform.device).expand(k.shape)
     v_inv = eye - 0.5 * k + d[..., None, None] * (k @ k)
@@ -131,7 +141,7 @@ def log(transform: torch.Tensor) -> torch.Tensor:
 
 
 def from_rotation_translation(rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
-    """Assemble ``[...,4,4]`` transforms from rotations ``[...,3,3]`` and translations ``[...,3]``."""
+    """Assemble ``[...,4,4]`` from rotations ``[...,3,3]`` and translations ``[...,3]``."""
     top = torch.cat([rotation, translation[..., None]], dim=-1)
     bottom = torch.zeros_like(top[..., :1, :])
     bottom[..., 0, 3] = 1.0
@@ -163,7 +173,7 @@ def transform_points(a_T_b: torch.Tensor, points_b: torch.Tensor) -> torch.Tenso
 
 
 def euler_vec2mat(vec: torch.Tensor) -> torch.Tensor:
-    """The authors' ``pose_vec2mat``: 6-vectors ``[...,6]`` = [t, r] to ``[...,4,4]``.
+    """Map 6-vectors ``[...,6]`` = [t, r] to ``[...,4,4]`` as the authors' ``pose_vec2mat``.
 
     ``T = [R | t]`` with ``t`` used directly (no left Jacobian) and ``R = Rx(rx) Ry(ry) Rz(rz)``
     with the standard right-handed elementary rotations. This is *not* the SE(3)

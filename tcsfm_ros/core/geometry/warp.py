@@ -32,7 +32,7 @@ class WarpConvention(str, enum.Enum):
 
     @property
     def align_corners(self) -> bool:
-        """The ``align_corners`` flag ``grid_sample`` is called with."""
+        """Return the ``align_corners`` flag ``grid_sample`` is called with."""
         return self is WarpConvention.EXACT
 
 

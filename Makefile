@@ -1,0 +1,36 @@
+# tcsfm_ros developer entry points. Everything runs from the virtual environment in .venv.
+
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# torch is pinned and installed first: this resolves to the local CPU wheel, where an unpinned
+# torch would pull a multi-GB CUDA build.
+TORCH_PIN := torch==2.13.0
+
+.PHONY: venv test demo clean
+
+venv: $(STAMP)
+
+$(VPY):
+	$(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --upgrade pip
+
+$(STAMP): $(VPY) setup.py setup.cfg package.xml
+	$(VPY) -m pip install '$(TORCH_PIN)'
+	$(VPY) -m pip install -e '.[ros,dev]'
+	touch $@
+
+# DDS sends discovery traffic on every interface, so the whole test run happens inside a
+# loopback-only network namespace with its own ROS_DOMAIN_ID (100..199, from the shell's pid).
+test: venv
+	unshare -rn sh -c 'ip link set lo up && \
+		ROS_DOMAIN_ID=$$(( $$$$ % 100 + 100 )) RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+		$(VPY) -m pytest -q test'
+
+demo: venv
+	$(VENV)/bin/tcsfm demo --out out/demo
+
+clean:
+	rm -rf build install log out *.egg-info
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -1,0 +1,1 @@
+"""The ``tcsfm`` command line: one command with subcommands."""

@@ -1,0 +1,1 @@
+"""Datasets, rosbag reading and writing, converters and augmentation (not implemented yet)."""

@@ -1,0 +1,1 @@
+"""Benchmark metrics (KITTI, ATE/RPE, depth, ScanNet) and experiments (not implemented yet)."""

@@ -1,0 +1,1 @@
+"""ROS 2 node, message conversions and parameters; the only rclpy code (not implemented yet)."""

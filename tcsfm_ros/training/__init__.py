@@ -1,0 +1,1 @@
+"""Offline training loop, single or multi-GPU via torchrun (not implemented yet)."""
