@@ -7,8 +7,9 @@ Two sampling conventions exist, and which one a model uses is recorded with its 
 
 * ``WarpConvention.EXACT`` (our models): pixel ``u`` (integer at pixel centres) is normalised
   as ``2u/(W-1) - 1`` and sampled with ``align_corners=True``, so the sample lands exactly on
-  ``u``. A pixel is valid when it projects inside ``[0, W-1] x [0, H-1]`` and in front of the
-  source camera.
+  ``u``. A pixel is valid when it projects onto the source image's area, ``[-1/2, W-1/2] x
+  [-1/2, H-1/2]``, and in front of the source camera; border padding gives the edge pixels'
+  values over their outer half, so nothing outside the image leaks in.
 * ``WarpConvention.AUTHORS`` (imported checkpoints of Wagstaff et al.): the same normalisation
   but sampled with ``align_corners=False``, i.e. at ``u W/(W-1) - 1/2``, a half-pixel
   inconsistency their weights were trained with. Coordinates outside ``[-1, 1]`` are pushed to
@@ -35,6 +36,11 @@ class WarpConvention(str, enum.Enum):
         """Return the ``align_corners`` flag ``grid_sample`` is called with."""
         return self is WarpConvention.EXACT
 
+    @property
+    def padding_mode(self) -> str:
+        """Return the ``padding_mode`` ``grid_sample`` is called with."""
+        return 'border' if self is WarpConvention.EXACT else 'zeros'
+
 
 class Warp(NamedTuple):
     """Result of :func:`inverse_warp`.
@@ -57,8 +63,8 @@ class Warp(NamedTuple):
 
 
 def sample(values: torch.Tensor, grid: torch.Tensor, convention: WarpConvention) -> torch.Tensor:
-    """Bilinearly sample ``values`` ``[B,C,H,W]`` at ``grid`` ``[B,H',W',2]`` (zero padding)."""
-    return F.grid_sample(values, grid, mode='bilinear', padding_mode='zeros',
+    """Bilinearly sample ``values`` ``[B,C,H,W]`` at ``grid`` ``[B,H',W',2]``."""
+    return F.grid_sample(values, grid, mode='bilinear', padding_mode=convention.padding_mode,
                          align_corners=convention.align_corners)
 
 
@@ -100,7 +106,9 @@ def inverse_warp(source: torch.Tensor, target_depth: torch.Tensor,
         valid = ~(x_out | y_out)
         projected_depth = z.clamp_min(min_depth)
     else:
-        valid = (x_norm.abs() <= 1) & (y_norm.abs() <= 1) & (z[:, 0] > min_depth)
+        inside_u = (u >= -0.5) & (u <= width - 0.5)
+        inside_v = (v >= -0.5) & (v <= height - 0.5)
+        valid = inside_u & inside_v & (z[:, 0] > min_depth)
         projected_depth = z
     grid = torch.stack([x_norm, y_norm], dim=-1).reshape(batch, height, width, 2)
     valid = valid.reshape(batch, 1, height, width).to(source.dtype)
