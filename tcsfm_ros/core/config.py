@@ -62,8 +62,9 @@ class ModelConfig:
         egomotion_channels: output channels of the seven egomotion convolutions.
         min_depth, max_depth: depth range of the disparity head, in ``depth_unit_m`` units.
         depth_unit_m: metres per network depth/translation unit (1 for ours, 30 for theirs).
-        pose_scale: multiplier on the egomotion output (authors 0.01 in 30 m units; 0.3 in
-            metres is the same output range).
+        translation_scale: multiplier on the egomotion translation output (authors 0.01 in
+            their 30 m unit; 0.3 in metres is the same output range).
+        rotation_scale: multiplier on the egomotion rotation output (rad; authors 0.01).
         parameterisation: see :class:`Parameterisation`.
         warp_convention: see :class:`WarpConventionName`.
 
@@ -76,7 +77,8 @@ class ModelConfig:
     min_depth: float = 1.0
     max_depth: float = 80.0
     depth_unit_m: float = 1.0
-    pose_scale: float = 0.3
+    translation_scale: float = 0.3
+    rotation_scale: float = 0.01
     parameterisation: Parameterisation = Parameterisation.SE3_EXP
     warp_convention: WarpConventionName = WarpConventionName.EXACT
 
@@ -99,7 +101,8 @@ class ModelConfig:
                  self.min_depth)
         _require(self.depth_unit_m > 0.0, s, 'depth_unit_m', 'must be positive',
                  self.depth_unit_m)
-        _require(self.pose_scale > 0.0, s, 'pose_scale', 'must be positive', self.pose_scale)
+        for name in ('translation_scale', 'rotation_scale'):
+            _require(getattr(self, name) > 0.0, s, name, 'must be positive', getattr(self, name))
         object.__setattr__(self, 'parameterisation', _enum_field(
             s, 'parameterisation', Parameterisation, self.parameterisation))
         object.__setattr__(self, 'warp_convention', _enum_field(
@@ -109,7 +112,8 @@ class ModelConfig:
     def authors_kitti(cls) -> 'ModelConfig':
         """Return the preset of the authors' KITTI odometry checkpoints."""
         return cls(image_height=192, image_width=640, encoder_width=64,
-                   min_depth=0.06, max_depth=2.67, depth_unit_m=30.0, pose_scale=0.01,
+                   min_depth=0.06, max_depth=2.67, depth_unit_m=30.0,
+                   translation_scale=0.01, rotation_scale=0.01,
                    parameterisation=Parameterisation.EULER_ADDITIVE,
                    warp_convention=WarpConventionName.AUTHORS)
 

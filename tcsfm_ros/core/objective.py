@@ -4,7 +4,7 @@ This composes the pure terms of :mod:`tcsfm_ros.core.losses` with the feedback-c
 egomotion as the two presets of DESIGN.md §1 prescribe:
 
 * ``paper``: per-source photometric error weighted by the self-discovered mask, minimum
-  reprojection over sources with the identity automask, over valid pixels; geometric
+  reprojection over sources with the identity automask (invalid pixels never win); geometric
   consistency; the same in the inverse direction; smoothness on the target disparity.
 * ``authors_code``: forward term = minimum over sources of the photometric error, mean over all
   pixels, unmasked; inverse term x0.3 with the L1-only automask, zero when no more than 10,000
@@ -87,10 +87,12 @@ def _photometric_term(directions: Sequence[_Direction], cfg: LossConfig) -> torc
         error = d.error * losses.self_discovered_mask(d.inconsistency) \
             if cfg.self_discovered_mask else d.error
         errors.append(torch.where(d.valid > 0, error, torch.full_like(error, _INVALID_ERROR)))
-    minimum, reprojection_wins = losses.min_reprojection_with_automask(
-        errors, [d.identity for d in directions])
-    any_valid = torch.stack([d.valid for d in directions]).amax(dim=0)
-    return losses.masked_mean(minimum, reprojection_wins * any_valid)
+    # monodepth2's form: the per-pixel minimum over reprojections *and* identity errors,
+    # averaged over all pixels. Pixels where no reprojection beats the unwarped source (static
+    # scene parts moving with the camera, or views pushed out of the image) cost their identity
+    # error, so degrading the reprojection can never lower the loss.
+    minimum, _ = losses.min_reprojection_with_automask(errors, [d.identity for d in directions])
+    return minimum.mean()
 
 
 def _inverse_term(directions: Sequence[_Direction], cfg: LossConfig) -> torch.Tensor:

@@ -9,6 +9,7 @@ across scales; with the single (highest) output scale the design trains on, it r
 32->8 feature convolution followed by the 8->1 prediction, which is what is built here.
 """
 
+import math
 from typing import List, Tuple
 
 import torch
@@ -82,6 +83,21 @@ class DepthNetwork(nn.Module):
         self.feature_convs = nn.ModuleList([nn.Sequential(ConvBlock(outs[-1], 8))])
         self.predict_disps = nn.ModuleList([nn.Sequential(ConvBlock(8, 1, 'sigmoid'))])
         self._skips = [s is not None for s in skips]
+
+    @torch.no_grad()
+    def initialise_output_depth(self, depth: float, min_depth: float, max_depth: float):
+        """Set the head's bias so that a fresh network predicts about ``depth`` everywhere.
+
+        A random head starts near sigma = 0.5, i.e. at ~2 min_depth: far too close for a street,
+        and from there view synthesis pulls the motion the wrong way. Starting at the geometric
+        mean of the range (the middle in log depth) is a neutral prior.
+        """
+        disparity = 1.0 / depth
+        min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+        sigma = min(max((disparity - min_disp) / (max_disp - min_disp), 1e-4), 1 - 1e-4)
+        head = self.predict_disps[0][0].conv
+        head.weight.mul_(0.1)
+        head.bias.fill_(math.log(sigma / (1.0 - sigma)))
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """Return the sigmoid disparity ``[B,1,H,W]`` for an RGB image in [0,1] ``[B,3,H,W]``."""

@@ -36,10 +36,13 @@ class EgomotionNetwork(nn.Module):
     """``xi = f_E([I_t, I_s])``: a 6-vector ``[B,6]`` = [t, r] from a 6-channel stack ``[B,6,H,W]``.
 
     Channels 0-2 are the target RGB and 3-5 the (warped) source RGB, values in [0,1].
-    ``pose_scale`` multiplies the spatially averaged output (0.01 in the authors' models).
+    The spatially averaged output is multiplied by ``translation_scale`` (first three values)
+    and ``rotation_scale`` (last three): 0.01 and 0.01 in the authors' models (translation in
+    their ~30 m unit), so that a freshly initialised network predicts small motions.
     """
 
-    def __init__(self, channels: Sequence[int] = AUTHORS_CHANNELS, pose_scale: float = 0.01,
+    def __init__(self, channels: Sequence[int] = AUTHORS_CHANNELS,
+                 translation_scale: float = 0.01, rotation_scale: float = 0.01,
                  groups: int = 16):
         super().__init__()
         if len(channels) != len(KERNELS):
@@ -54,11 +57,18 @@ class EgomotionNetwork(nn.Module):
             setattr(self, f'conv{index}', block)
             in_channels = out_channels
         self.pose_pred = nn.Conv2d(in_channels, 6, 1, 1, 0, bias=True)
-        self.pose_scale = float(pose_scale)
+        # A fresh network predicts almost no motion, so the first reprojections are close to
+        # the unwarped source instead of a random jump (imported weights overwrite this).
+        nn.init.normal_(self.pose_pred.weight, std=1e-3)
+        nn.init.zeros_(self.pose_pred.bias)
+        self.translation_scale = float(translation_scale)
+        self.rotation_scale = float(rotation_scale)
 
     def forward(self, stacked: torch.Tensor) -> torch.Tensor:
         """Map ``[B,6,H,W]`` images in [0,1] to ``[B,6]`` pose vectors."""
         x = (stacked - INPUT_MEAN) / INPUT_STD
         for index in range(1, len(KERNELS) + 1):
             x = getattr(self, f'conv{index}')(x)
-        return self.pose_scale * self.pose_pred(x).mean(dim=(2, 3))
+        raw = self.pose_pred(x).mean(dim=(2, 3))
+        return torch.cat([self.translation_scale * raw[:, :3], self.rotation_scale * raw[:, 3:]],
+                         dim=1)

@@ -1,0 +1,320 @@
+"""Checkpoints: our format (weights + embedded config) and the authors' ``best_model.pt``.
+
+Our format is a ``torch.save``d dict of plain types and tensors only::
+
+    {'format': 'tcsfm_ros.checkpoint', 'version': 1,
+     'config': Config.to_dict(),
+     'depth_state_dict': {...}, 'egomotion_state_dict': {...},   # CPU tensors
+     'metadata': {...}}                                           # plain data
+
+The authors' ``best_model.pt`` is a dict with ``epoch``, ``pose_state_dict``,
+``depth_state_dict``, ``optimizer`` and ``best_val_loss``. It carries no usable config (theirs
+lives in a separate pickle), so loading it takes a named preset; nothing is guessed. The
+optimizer state is ignored.
+
+Every file is read with ``torch.load(..., weights_only=True)``: a file holding arbitrary Python
+objects is refused, never executed. State dicts are checked against networks freshly built from
+the config before they are returned, and every failure is a :class:`CheckpointError` that names
+the file and what is wrong.
+"""
+
+from dataclasses import dataclass
+import math
+import os
+import re
+import time
+from typing import Any, Dict, Optional, Tuple
+import uuid
+
+import torch
+from torch import nn
+
+from tcsfm_ros.core.config import Config, ModelConfig
+from tcsfm_ros.core.networks.depth import DepthNetwork
+from tcsfm_ros.core.networks.egomotion import EgomotionNetwork
+
+FORMAT = 'tcsfm_ros.checkpoint'
+VERSION = 1
+# Named configs for the authors' checkpoints, which carry none (DESIGN.md §1).
+AUTHORS_PRESETS = {
+    'authors_kitti': lambda: Config(model=ModelConfig.authors_kitti()),
+}
+_MAX_LISTED = 5
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint cannot be read, written or used; the message names the file."""
+
+
+def build_networks(model: ModelConfig) -> Tuple[DepthNetwork, EgomotionNetwork]:
+    """Build freshly initialised ``(depth, egomotion)`` networks for a model config.
+
+    This is the one factory for the networks: every caller that needs them from a config goes
+    through here, so the architecture fields of :class:`ModelConfig` (``encoder_width``,
+    ``egomotion_channels``, ``translation_scale``, ``rotation_scale``) mean the same everywhere.
+    """
+    depth = DepthNetwork(model.encoder_width)
+    depth.initialise_output_depth(math.sqrt(model.min_depth * model.max_depth),
+                                  model.min_depth, model.max_depth)
+    egomotion = EgomotionNetwork(model.egomotion_channels,
+                                 translation_scale=model.translation_scale,
+                                 rotation_scale=model.rotation_scale)
+    return depth, egomotion
+
+
+@dataclass(frozen=True, eq=False)
+class Checkpoint:
+    """A loaded checkpoint: config, validated CPU state dicts and plain metadata.
+
+    Attributes:
+        config: the embedded config (our format) or the preset's (the authors' format).
+        depth_state_dict, egomotion_state_dict: float32 CPU tensors matching
+            :func:`build_networks` for ``config.model`` (keys and shapes checked).
+        metadata: plain data; always ``source_format`` (``'tcsfm'`` or ``'authors'``),
+            ``preset`` (``None`` for our format) and ``path``, plus what the file recorded
+            (ours: whatever the saver passed, ``saved_unix_time``, ``torch_version``, ``half``;
+            the authors': ``epoch`` and ``best_val_loss``).
+
+    """
+
+    config: Config
+    depth_state_dict: Dict[str, torch.Tensor]
+    egomotion_state_dict: Dict[str, torch.Tensor]
+    metadata: Dict[str, Any]
+
+    def networks(self, device='cpu') -> Tuple[DepthNetwork, EgomotionNetwork]:
+        """Return ``(depth, egomotion)`` with the weights loaded strictly, on device, in eval()."""
+        depth, egomotion = build_networks(self.config.model)
+        depth.load_state_dict(self.depth_state_dict, strict=True)
+        egomotion.load_state_dict(self.egomotion_state_dict, strict=True)
+        return depth.to(device).eval(), egomotion.to(device).eval()
+
+
+def save_checkpoint(path, config: Config, depth_network: nn.Module,
+                    egomotion_network: nn.Module, metadata: Optional[Dict[str, Any]] = None,
+                    half: bool = False) -> None:
+    """Write networks and config to ``path`` in our format, atomically.
+
+    Args:
+        path: destination file; its folder must exist. An existing file is replaced only once
+            the new one is completely written (temp file in the same folder + ``os.replace``).
+        config: the config the networks were built from (embedded in the file).
+        depth_network: the depth network; DataParallel / DDP / torch.compile wrappers are
+            unwrapped, and its state dict must match ``config.model``.
+        egomotion_network: the egomotion network, likewise.
+        metadata: plain data only (None, bool, int, float, str, lists/tuples, dicts with str
+            keys), e.g. step, command line, provenance.
+        half: store floating-point tensors as float16 (half the size; loading casts back to
+            float32).
+
+    """
+    path = os.fspath(path)
+    metadata = dict(metadata or {})
+    _check_plain(path, metadata, 'metadata')
+    depth_state = _cpu_state_dict(depth_network, half)
+    egomotion_state = _cpu_state_dict(egomotion_network, half)
+    _validate(path, config, depth_state, egomotion_state)
+    metadata['saved_unix_time'] = time.time()
+    metadata['torch_version'] = str(torch.__version__)  # TorchVersion: refused by weights_only
+    metadata['half'] = bool(half)
+    payload = {'format': FORMAT, 'version': VERSION, 'config': config.to_dict(),
+               'depth_state_dict': depth_state, 'egomotion_state_dict': egomotion_state,
+               'metadata': metadata}
+    folder = os.path.dirname(os.path.abspath(path))
+    temp = os.path.join(folder, f'.{os.path.basename(path)}.{uuid.uuid4().hex}.tmp')
+    try:
+        with open(temp, 'xb') as handle:
+            torch.save(payload, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temp, path)
+    except BaseException as error:
+        if os.path.exists(temp):
+            os.remove(temp)
+        if isinstance(error, OSError):
+            raise CheckpointError(f'{path}: cannot write checkpoint: {error}') from error
+        raise
+
+
+def load_checkpoint(path, preset: Optional[str] = None) -> Checkpoint:
+    """Read a checkpoint in our format or the authors' ``best_model.pt`` format.
+
+    Args:
+        path: the file.
+        preset: config for the authors' format, which carries none; one of
+            ``AUTHORS_PRESETS`` (``'authors_kitti'``). Ignored for our format, whose embedded
+            config is authoritative.
+
+    Returns:
+        The :class:`Checkpoint`, state dicts validated against the config's networks.
+
+    Raises:
+        CheckpointError: naming the file and the problem (missing, empty, corrupt, unsafe,
+            unknown format, bad config, missing preset, mismatching weights).
+
+    """
+    path = os.fspath(path)
+    data = _read(path)
+    if not isinstance(data, dict):
+        raise CheckpointError(f'{path}: not a checkpoint: the file holds a '
+                              f'{type(data).__name__}, expected a dict')
+    if 'format' in data:
+        config, depth_state, egomotion_state, metadata = _from_ours(path, data)
+        egomotion_name = 'egomotion_state_dict'
+    elif 'depth_state_dict' in data and 'pose_state_dict' in data:
+        config, depth_state, egomotion_state, metadata = _from_authors(path, data, preset)
+        egomotion_name = 'pose_state_dict'
+    else:
+        keys = ', '.join(repr(k) for k in list(data)[:10])
+        raise CheckpointError(
+            f"{path}: neither a tcsfm_ros checkpoint (no 'format' key) nor the authors' "
+            f"best_model.pt (no 'depth_state_dict' + 'pose_state_dict'); top-level keys: "
+            f'[{keys}]')
+    depth_state = _as_float32(path, 'depth_state_dict', depth_state)
+    egomotion_state = _as_float32(path, egomotion_name, egomotion_state)
+    _validate(path, config, depth_state, egomotion_state, egomotion_name)
+    metadata['path'] = path
+    return Checkpoint(config, depth_state, egomotion_state, metadata)
+
+
+def _read(path: str):
+    if not os.path.exists(path):
+        raise CheckpointError(f'{path}: checkpoint file does not exist')
+    if os.path.isdir(path):
+        raise CheckpointError(f'{path}: is a directory, not a checkpoint file')
+    if os.path.getsize(path) == 0:
+        raise CheckpointError(f'{path}: checkpoint file is empty (0 bytes)')
+    try:
+        return torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as error:  # torch raises many types for corrupt files; map them all.
+        message = str(error)
+        refused = re.search(r'Unsupported global: GLOBAL (\S+)', message)
+        if refused:
+            raise CheckpointError(
+                f'{path}: refused for safety: the file contains non-tensor Python objects '
+                f'(global {refused.group(1)}); checkpoints may hold only plain data and '
+                f'tensors') from None
+        detail = re.search(r'WeightsUnpickler error:\s*([^\n]+)', message)
+        detail = detail.group(1) if detail else (message.strip().splitlines() or [''])[0]
+        raise CheckpointError(f'{path}: not a readable torch checkpoint (truncated or corrupt): '
+                              f'{type(error).__name__}: {detail}') from None
+
+
+def _from_ours(path: str, data: dict):
+    if data['format'] != FORMAT:
+        raise CheckpointError(f'{path}: unknown checkpoint format {data["format"]!r} '
+                              f'(expected {FORMAT!r})')
+    if data.get('version') != VERSION:
+        raise CheckpointError(f'{path}: unsupported {FORMAT} version {data.get("version")!r} '
+                              f'(this build reads version {VERSION})')
+    for key in ('config', 'depth_state_dict', 'egomotion_state_dict'):
+        if not isinstance(data.get(key), dict):
+            raise CheckpointError(f'{path}: {FORMAT} file lacks a {key!r} dict')
+    try:
+        config = Config.from_dict(data['config'])
+    except (ValueError, TypeError) as error:  # ConfigError is a ValueError
+        raise CheckpointError(f'{path}: embedded config is invalid: {error}') from error
+    metadata = data.get('metadata') or {}
+    if not isinstance(metadata, dict):
+        raise CheckpointError(f'{path}: metadata must be a dict, got {type(metadata).__name__}')
+    metadata = dict(metadata, source_format='tcsfm', preset=None)
+    return config, data['depth_state_dict'], data['egomotion_state_dict'], metadata
+
+
+def _from_authors(path: str, data: dict, preset: Optional[str]):
+    valid = sorted(AUTHORS_PRESETS)
+    if preset is None:
+        raise CheckpointError(
+            f"{path}: the authors' checkpoint (best_model.pt format) carries no usable config; "
+            f'pass preset= one of {valid}')
+    if preset not in AUTHORS_PRESETS:
+        raise CheckpointError(f"{path}: unknown preset {preset!r} for the authors' checkpoint "
+                              f'(which carries no usable config); valid presets: {valid}')
+    metadata = {'source_format': 'authors', 'preset': preset}
+    for key in ('epoch', 'best_val_loss'):
+        value = data.get(key)
+        if isinstance(value, torch.Tensor) and value.numel() == 1:
+            value = value.item()
+        if isinstance(value, (int, float)):
+            metadata[key] = value
+    for key in ('depth_state_dict', 'pose_state_dict'):
+        if not isinstance(data[key], dict):
+            raise CheckpointError(f'{path}: {key} is a {type(data[key]).__name__}, not a dict')
+    return (AUTHORS_PRESETS[preset](), data['depth_state_dict'], data['pose_state_dict'],
+            metadata)
+
+
+def _unwrap(network: nn.Module) -> nn.Module:
+    if isinstance(network, (nn.DataParallel, nn.parallel.DistributedDataParallel)):
+        network = network.module
+    return getattr(network, '_orig_mod', network)  # torch.compile wrapper
+
+
+def _cpu_state_dict(network: nn.Module, half: bool) -> Dict[str, torch.Tensor]:
+    out = {}
+    for key, tensor in _unwrap(network).state_dict().items():
+        tensor = tensor.detach().cpu()
+        if half and tensor.is_floating_point():
+            tensor = tensor.half()
+        out[key] = tensor
+    return out
+
+
+def _as_float32(path: str, name: str, state: dict) -> Dict[str, torch.Tensor]:
+    out = {}
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(f'{path}: {name}[{key!r}] is a {type(value).__name__}, '
+                                  f'not a tensor')
+        out[key] = value.float() if value.dtype == torch.float16 else value
+    return out
+
+
+def _validate(path: str, config: Config, depth_state: dict, egomotion_state: dict,
+              egomotion_name: str = 'egomotion_state_dict') -> None:
+    """Check keys and shapes against networks built from ``config.model``."""
+    depth, egomotion = build_networks(config.model)
+    for name, network, state in (('depth_state_dict', depth, depth_state),
+                                 (egomotion_name, egomotion, egomotion_state)):
+        expected = network.state_dict()
+        problems = []
+        for key, tensor in expected.items():
+            if key not in state:
+                problems.append(f'missing {key!r} (expected {list(tensor.shape)})')
+            elif tuple(state[key].shape) != tuple(tensor.shape):
+                problems.append(f'{key!r} expected {list(tensor.shape)}, found '
+                                f'{list(state[key].shape)}')
+        problems += [f'unexpected {key!r} (found {list(state[key].shape)})'
+                     for key in state if key not in expected]
+        if problems:
+            model = config.model
+            listed = '; '.join(problems[:_MAX_LISTED])
+            more = len(problems) - _MAX_LISTED
+            more = f'; ... and {more} more' if more > 0 else ''
+            raise CheckpointError(
+                f'{path}: {name} does not match the network built from the config '
+                f'(model.encoder_width={model.encoder_width}, '
+                f'model.egomotion_channels={list(model.egomotion_channels)}): '
+                f'{len(problems)} problem(s): {listed}{more}')
+
+
+def _check_plain(path: str, value, where: str) -> None:
+    """Refuse metadata that ``weights_only`` loading would reject (anything but plain data).
+
+    Types are checked exactly: subclasses (``np.float64``, str enums, ``TorchVersion``) pickle
+    as their own class, which ``weights_only`` refuses.
+    """
+    if value is None or type(value) in (bool, int, float, str):
+        return
+    if type(value) in (list, tuple):
+        for index, item in enumerate(value):
+            _check_plain(path, item, f'{where}[{index}]')
+        return
+    if type(value) is dict:
+        for key, item in value.items():
+            if type(key) is not str:
+                raise CheckpointError(f'{path}: {where} keys must be str, got {key!r}')
+            _check_plain(path, item, f'{where}.{key}')
+        return
+    raise CheckpointError(f'{path}: {where} is a {type(value).__name__}; metadata may hold '
+                          f'only None, bool, int, float, str, lists and str-keyed dicts')
