@@ -12,7 +12,6 @@ def _demo(args) -> int:
     """Overfit both networks to one rendered pair and write the curves and depth to a folder."""
     import cv2
     import numpy as np
-    import torch
 
     from tcsfm_ros.training.overfit import overfit_pair, OverfitSettings
 
