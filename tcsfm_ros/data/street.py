@@ -28,7 +28,7 @@ class StreetScene:
     half_width_m: float = 6.0
     backdrop_m: float = 80.0
     seed: int = 0
-    texture_components: int = 7
+    texture_components: int = 5
 
     def _texture(self, surface: int, a: torch.Tensor, b: torch.Tensor,
                  footprint: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ import torch
 
 from tcsfm_ros.core.checkpoint import build_networks
 from tcsfm_ros.core.config import Config, EgomotionConfig, LossConfig, ModelConfig
+from tcsfm_ros.core.coupling import combine_forward_inverse
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.objective import self_supervised_objective
@@ -78,6 +79,18 @@ def pose_errors(xi: torch.Tensor, true_xi: torch.Tensor):
     return math.acos(float(cos_angle)), float((scale * t - t_true).norm() / t_true.norm())
 
 
+def _estimate(out, config: Config) -> torch.Tensor:
+    """Return the pose estimate ``[6]`` the tracker would output for this pair.
+
+    With ``egomotion.average_forward_inverse`` (the default) that is ``(xi_f - xi_i) / 2`` of
+    the 4-pass forward and inverse estimates, otherwise the forward estimate.
+    """
+    forward, inverse = out.forward[0].xi.detach(), out.inverse[0].xi.detach()
+    if config.egomotion.average_forward_inverse:
+        return combine_forward_inverse(forward, inverse)[0]
+    return forward[0]
+
+
 def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
                  progress=None) -> OverfitResult:
     """Render a pair, then run ``settings.steps`` Adam steps of the full objective.
@@ -105,8 +118,8 @@ def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
         out = self_supervised_objective(depth_network, egomotion_network, target, [source], k,
                                         model, settings.config.loss,
                                         settings.config.egomotion.iterations)
-        rotation_error, translation_error = pose_errors(out.forward[0].xi[0].detach().cpu(),
-                                                        true_xi)
+        estimate = _estimate(out, settings.config).cpu()
+        rotation_error, translation_error = pose_errors(estimate, true_xi)
         record = OverfitStep(step, out.total.item(), out.terms['photometric_forward'].item(),
                              rotation_error, translation_error, time.perf_counter() - start)
         history.append(record)
@@ -117,6 +130,6 @@ def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
         optimiser.zero_grad(set_to_none=True)
         out.total.backward()
         optimiser.step()
-    return OverfitResult(history, true_xi.tolist(), out.forward[0].xi[0].detach().cpu().tolist(),
+    return OverfitResult(history, true_xi.tolist(), estimate.tolist(),
                          out.depth_target[0, 0].detach().cpu(), target_depth[0],
                          target[0].cpu())
