@@ -31,6 +31,9 @@ setup(
         'numpy',
         'opencv-python-headless',
         'pyyaml',
+        'rosbags>=0.10',  # ROS 1 / ROS 2 bag I/O without a ROS install
+        'mcap>=1.1',      # streaming MCAP reads that recover the chunks of a truncated bag
+        'tqdm',
     ],
     extras_require={
         'ros': [
