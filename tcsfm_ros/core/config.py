@@ -13,6 +13,7 @@ exist: :func:`LossConfig.paper` (default) and :func:`LossConfig.authors_code`; s
 import dataclasses
 from dataclasses import dataclass, field
 import enum
+import math
 from typing import Any, Dict, Mapping
 
 
@@ -208,6 +209,93 @@ class LossConfig:
         return presets[name]()
 
 
+class ScaleMode(str, enum.Enum):
+    """Where the metric scale of depth and translation comes from."""
+
+    NETWORK = 'network'              # the network's own unit times model.depth_unit_m
+    CAMERA_HEIGHT = 'camera_height'  # ground-plane camera height against a known height
+    FIXED = 'fixed'                  # a user-given factor
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """Scale recovery.
+
+    Attributes:
+        mode: see :class:`ScaleMode`.
+        camera_height_m: known camera height above the road (KITTI 1.65 m, RobotCar 1.52 m).
+        fixed_scale: metres per network unit in ``fixed`` mode.
+        filter_window: median over this many most recent valid per-frame estimates.
+        max_ground_angle_deg: ground normals must be within this angle of the expected one.
+        min_ground_pixels: fewer ground pixels than this makes a frame's estimate invalid.
+
+    """
+
+    mode: ScaleMode = ScaleMode.CAMERA_HEIGHT
+    camera_height_m: float = 1.65
+    fixed_scale: float = 1.0
+    filter_window: int = 9
+    max_ground_angle_deg: float = 5.0
+    min_ground_pixels: int = 50
+
+    def __post_init__(self):
+        """Validate every field."""
+        s = 'scale'
+        object.__setattr__(self, 'mode', _enum_field(s, 'mode', ScaleMode, self.mode))
+        for name in ('camera_height_m', 'fixed_scale'):
+            value = getattr(self, name)
+            _require(isinstance(value, (int, float)) and 0.0 < value < float('inf'), s, name,
+                     'must be a positive finite number', value)
+        _require(isinstance(self.filter_window, int) and self.filter_window >= 1, s,
+                 'filter_window', 'must be an integer >= 1', self.filter_window)
+        _require(0.0 < self.max_ground_angle_deg < 90.0, s, 'max_ground_angle_deg',
+                 'must be in (0, 90) degrees', self.max_ground_angle_deg)
+        _require(isinstance(self.min_ground_pixels, int) and self.min_ground_pixels >= 1, s,
+                 'min_ground_pixels', 'must be an integer >= 1', self.min_ground_pixels)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Mounting of the camera on the robot (REP-103 base frame: x forward, y left, z up).
+
+    Attributes:
+        base_T_camera_xyz: camera optical centre in the base frame (m).
+        base_T_camera_rpy: roll, pitch, yaw (rad, fixed axes X then Y then Z) of the camera's
+            optical frame in the base frame; the default is the level REP-103 optical rotation.
+
+    """
+
+    base_T_camera_xyz: tuple = (0.0, 0.0, 0.0)
+    base_T_camera_rpy: tuple = (-math.pi / 2, 0.0, -math.pi / 2)
+
+    def __post_init__(self):
+        """Validate every field."""
+        for name in ('base_T_camera_xyz', 'base_T_camera_rpy'):
+            value = tuple(float(v) for v in getattr(self, name))
+            _require(len(value) == 3 and all(math.isfinite(v) for v in value), 'camera', name,
+                     'must be three finite numbers', getattr(self, name))
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """Pre-processing of incoming images.
+
+    Attributes:
+        stride: process every ``stride``-th frame (1 = all).
+        crop: centre-crop to the network's aspect ratio (shifting cx, cy) instead of squashing.
+
+    """
+
+    stride: int = 1
+    crop: bool = False
+
+    def __post_init__(self):
+        """Validate every field."""
+        _require(isinstance(self.stride, int) and self.stride >= 1, 'input', 'stride',
+                 'must be an integer >= 1', self.stride)
+
+
 @dataclass(frozen=True)
 class Config:
     """All core sections."""
@@ -215,6 +303,9 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     egomotion: EgomotionConfig = field(default_factory=EgomotionConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    input: InputConfig = field(default_factory=InputConfig)  # noqa: A003 (the dotted names input.* are the interface)
 
     def to_dict(self) -> Dict[str, Dict[str, Any]]:
         """Plain nested dict of built-in types (YAML/JSON/checkpoint safe)."""

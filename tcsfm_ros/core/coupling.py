@@ -124,6 +124,24 @@ def forward_inverse_egomotion(network: nn.Module, target: torch.Tensor, source: 
     return half(slice(0, batch)), half(slice(batch, 2 * batch))
 
 
-def combine_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor) -> torch.Tensor:
-    """Average the forward and the negated inverse estimate: ``(xi_f - xi_i) / 2``, ``[B,6]``."""
-    return 0.5 * (xi_forward - xi_inverse)
+def combine_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor,
+                            parameterisation: Parameterisation) -> torch.Tensor:
+    """Average the forward and the inverted inverse estimate into one ``target_T_source``.
+
+    Each estimate is first turned into the transform its parameterisation means (the inverse
+    one inverted), then the two are averaged on SE(3): ``exp((log A + log B) / 2)``. For
+    ``se3_exp`` this is exactly ``exp((xi_f - xi_i) / 2)``. (The authors average the Euler
+    6-vectors directly, which is not a transform average; it differs at second order.)
+
+    Args:
+        xi_forward: ``[B,6]``, ~ log(target_T_source).
+        xi_inverse: ``[B,6]``, ~ log(source_T_target).
+        parameterisation: of the vectors.
+
+    Returns:
+        ``[B,4,4]`` target_T_source.
+
+    """
+    forward = target_T_source_from_vector(xi_forward, parameterisation)
+    inverse = se3.inverse(target_T_source_from_vector(xi_inverse, parameterisation))
+    return se3.exp(0.5 * (se3.log(forward) + se3.log(inverse)))

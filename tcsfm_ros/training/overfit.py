@@ -82,12 +82,14 @@ def pose_errors(xi: torch.Tensor, true_xi: torch.Tensor):
 def _estimate(out, config: Config) -> torch.Tensor:
     """Return the pose estimate ``[6]`` the tracker would output for this pair.
 
-    With ``egomotion.average_forward_inverse`` (the default) that is ``(xi_f - xi_i) / 2`` of
-    the 4-pass forward and inverse estimates, otherwise the forward estimate.
+    With ``egomotion.average_forward_inverse`` (the default) that is the SE(3) average of the
+    4-pass forward and inverted inverse estimates (``(xi_f - xi_i) / 2`` for ``se3_exp``),
+    otherwise the forward estimate, as a twist ``log(target_T_source)``.
     """
     forward, inverse = out.forward[0].xi.detach(), out.inverse[0].xi.detach()
     if config.egomotion.average_forward_inverse:
-        return combine_forward_inverse(forward, inverse)[0]
+        return se3.log(combine_forward_inverse(forward, inverse,
+                                               config.model.parameterisation))[0]
     return forward[0]
 
 

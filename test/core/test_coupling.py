@@ -85,11 +85,22 @@ def test_relative_pose_is_the_inverse_of_the_warp(parameterisation):
         assert torch.allclose(relative, se3.exp(xi), atol=1e-12)
 
 
-def test_combine_forward_inverse():
-    forward = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.1, 0.0]])
-    inverse = torch.tensor([[0.0, 0.0, -0.8, 0.0, -0.12, 0.0]])
-    assert torch.allclose(combine_forward_inverse(forward, inverse),
-                          torch.tensor([[0.0, 0.0, 0.9, 0.0, 0.11, 0.0]]))
+@pytest.mark.parametrize('parameterisation', list(Parameterisation))
+def test_combine_forward_inverse_averages_transforms(parameterisation):
+    truth = se3.exp(torch.tensor([[0.1, -0.02, 1.0, 0.01, 0.05, -0.02]], dtype=torch.float64))
+    if parameterisation is Parameterisation.SE3_EXP:
+        forward, inverse = se3.log(truth), se3.log(se3.inverse(truth))
+    else:
+        forward = -se3.euler_mat2vec(se3.inverse(truth))
+        inverse = -se3.euler_mat2vec(truth)
+    combined = combine_forward_inverse(forward, inverse, parameterisation)
+    assert torch.allclose(combined, truth, atol=1e-10)
+    # se3_exp: the average of exact opposites is the vector average (xi_f - xi_i) / 2.
+    noisy_forward = se3.log(truth) + 0.01
+    noisy_inverse = se3.log(se3.inverse(truth)) + 0.01
+    assert torch.allclose(
+        se3.log(combine_forward_inverse(noisy_forward, noisy_inverse, Parameterisation.SE3_EXP)),
+        0.5 * (noisy_forward - noisy_inverse), atol=1e-10)
 
 
 def test_zero_passes_is_refused():

@@ -10,6 +10,8 @@ Conventions used throughout the project:
   float64, on any device, and is differentiable.
 """
 
+import math
+
 import torch
 
 
@@ -194,3 +196,28 @@ def euler_vec2mat(vec: torch.Tensor) -> torch.Tensor:
     rot_y = rot([[cy, zero, sy], [zero, one, zero], [-sy, zero, cy]])
     rot_z = rot([[cz, -sz, zero], [sz, cz, zero], [zero, zero, one]])
     return from_rotation_translation(rot_x @ rot_y @ rot_z, vec[..., :3])
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float,
+                      dtype=torch.float64) -> torch.Tensor:
+    """Return ``R = Rz(yaw) Ry(pitch) Rx(roll)`` ``[3,3]`` (ROS fixed-axis roll-pitch-yaw, rad)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return torch.tensor([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr]], dtype=dtype)
+
+
+def euler_mat2vec(transform: torch.Tensor) -> torch.Tensor:
+    """Invert :func:`euler_vec2mat`: ``[...,4,4]`` to ``[...,6]`` = [t, rx, ry, rz].
+
+    Angles from ``R = Rx Ry Rz``: ``ry = asin(R02)``, ``rx = atan2(-R12, R22)``,
+    ``rz = atan2(-R01, R00)`` (unique for ``|ry| < pi/2``).
+    """
+    r = transform[..., :3, :3]
+    ry = torch.asin(r[..., 0, 2].clamp(-1.0, 1.0))
+    rx = torch.atan2(-r[..., 1, 2], r[..., 2, 2])
+    rz = torch.atan2(-r[..., 0, 1], r[..., 0, 0])
+    return torch.cat([transform[..., :3, 3], torch.stack([rx, ry, rz], dim=-1)], dim=-1)

@@ -107,3 +107,9 @@ def test_euler_convention_known_answer():
     assert torch.equal(matrix[3], torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64))
     # Not the SE(3) exponential: they differ at second order.
     assert (se3.exp(vec) - matrix).abs().max() > 1e-3
+
+
+def test_euler_mat2vec_inverts_vec2mat():
+    vec = torch.tensor([[0.3, -0.2, 1.0, 0.1, -0.4, 0.7], [0.0, 0.0, 0.0, -0.5, 0.2, -2.5]],
+                       dtype=torch.float64)
+    assert torch.allclose(se3.euler_mat2vec(se3.euler_vec2mat(vec)), vec, atol=1e-12)

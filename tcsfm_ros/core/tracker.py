@@ -1,0 +1,229 @@
+"""The streaming API: ``Tracker(config, networks, device).track(stamp_ns, image, intrinsics)``.
+
+One implementation serves the ROS node, bag replay, evaluation and benchmarks. Per frame:
+
+1. pre-process: RGB uint8 ``[H,W,3]`` (or mono ``[H,W]``, replicated and flagged) -> optional
+   centre crop to the network's aspect ratio -> resize to the network input, intrinsics
+   rescaled the way the model expects (pixel-centre correct for ours, the authors' plain
+   scaling for imported checkpoints);
+2. depth of the new frame, computed once and cached for the next frame;
+3. T-pass feedback-coupled egomotion between the previous frame (source) and this one
+   (target), optionally averaged with the inverse direction;
+4. scale (network unit, camera height with a temporal median, or fixed) and integration:
+   ``odom_T_base`` per REP-105 (the odometry frame is the base frame at the first frame).
+
+The window is causal (the source precedes the target): a robot cannot wait for the next frame.
+"""
+
+from collections import deque
+from dataclasses import dataclass, field
+import time
+from typing import Dict, Optional, Tuple
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from tcsfm_ros.core import losses
+from tcsfm_ros.core.config import Config, ScaleMode, WarpConventionName
+from tcsfm_ros.core.coupling import (combine_forward_inverse, forward_inverse_egomotion,
+                                     target_T_source_from_vector)
+from tcsfm_ros.core.geometry import se3
+from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.geometry.warp import WarpConvention
+from tcsfm_ros.core.networks.depth import disparity_to_depth
+from tcsfm_ros.core.scale import estimate_camera_height
+
+
+class TrackerError(ValueError):
+    """An input the tracker cannot process; the message names what is wrong."""
+
+
+@dataclass
+class Estimate:
+    """What the tracker knows after one frame (lengths in m, angles in rad).
+
+    Attributes:
+        stamp_ns: the input stamp.
+        index: number of frames processed before this one.
+        odom_T_base: ``[4,4]`` float64 pose of the base frame in the odometry frame.
+        odom_T_camera: ``[4,4]`` float64 pose of the camera's optical frame in ``odom``.
+        previous_T_camera: ``[4,4]`` float64 motion of the camera since the previous processed
+            frame (identity for the first frame).
+        depth: ``[h,w]`` float32 metric depth at network resolution.
+        intrinsics: :class:`Intrinsics` of ``depth``.
+        scale: metres per network depth unit in use.
+        scale_source: ``network``, ``camera_height``, ``camera_height_held`` (no ground in this
+            frame: the last good value is kept), ``camera_height_unavailable`` (no ground seen
+            yet: the network unit is used) or ``fixed``.
+        quality: final photometric residual over valid pixels (lower is better; NaN for the
+            first frame).
+        was_mono: the input had one channel and was replicated (out of distribution for a
+            colour-trained model).
+        timings_ms: per-stage wall time.
+
+    """
+
+    stamp_ns: int
+    index: int
+    odom_T_base: np.ndarray
+    odom_T_camera: np.ndarray
+    previous_T_camera: np.ndarray
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    scale: float
+    scale_source: str
+    quality: float
+    was_mono: bool
+    timings_ms: Dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _Frame:
+    image: torch.Tensor   # [1,3,h,w] in [0,1]
+    sigma: torch.Tensor   # [1,1,h,w] sigmoid disparity
+    depth: torch.Tensor   # [1,1,h,w] network units
+    k: torch.Tensor       # [1,3,3]
+    stamp_ns: int
+
+
+class Tracker:
+    """Streaming monocular visual odometry with the coupled depth and egomotion networks."""
+
+    def __init__(self, config: Config, networks: Tuple[nn.Module, nn.Module], device='cpu'):
+        """Hold the networks (moved to ``device`` and set to eval) and start a new trajectory."""
+        self.config = config
+        self.device = torch.device(device)
+        depth_network, egomotion_network = networks
+        self.depth_network = depth_network.to(self.device).eval()
+        self.egomotion_network = egomotion_network.to(self.device).eval()
+        model = config.model
+        self._convention = WarpConvention(model.warp_convention.value)
+        self._plain_scaling = model.warp_convention is WarpConventionName.AUTHORS
+        camera = config.camera
+        base_R_camera = se3.rotation_from_rpy(*camera.base_T_camera_rpy)
+        self.base_T_camera = se3.from_rotation_translation(
+            base_R_camera, torch.tensor(camera.base_T_camera_xyz, dtype=torch.float64)).numpy()
+        # Up (base +z) seen from the camera: the expected ground normal.
+        self._up = base_R_camera.T[:, 2].float().to(self.device)
+        self.reset()
+
+    def reset(self):
+        """Forget the frame buffer, the scale history and the trajectory."""
+        self._previous: Optional[_Frame] = None
+        self._odom_T_camera = self.base_T_camera.copy()
+        self._scales = deque(maxlen=self.config.scale.filter_window)
+        self._frames_seen = 0
+        self._processed = 0
+
+    # -- stages -------------------------------------------------------------------------
+    def _preprocess(self, image: np.ndarray, intrinsics: Intrinsics):
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            raise TrackerError(f'image must be a uint8 numpy array, got '
+                               f'{getattr(image, "dtype", type(image))}')
+        was_mono = image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)
+        if was_mono:
+            image = np.repeat(image.reshape(image.shape[0], image.shape[1], 1), 3, axis=2)
+        if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 2 or image.shape[1] < 2:
+            raise TrackerError(f'image must be HxW or HxWx3 with H, W >= 2, got {image.shape}')
+        height, width = image.shape[:2]
+        if (intrinsics.width, intrinsics.height) != (width, height):
+            raise TrackerError(f'intrinsics are for {intrinsics.width}x{intrinsics.height} but '
+                               f'the image is {width}x{height}')
+        model = self.config.model
+        if self.config.input.crop:
+            target_aspect = model.image_width / model.image_height
+            crop_w = min(width, int(round(height * target_aspect)))
+            crop_h = min(height, int(round(crop_w / target_aspect)))
+            left, top = (width - crop_w) // 2, (height - crop_h) // 2
+            image = image[top:top + crop_h, left:left + crop_w]
+            intrinsics = intrinsics.cropped(left, top, crop_w, crop_h)
+        resized = cv2.resize(image, (model.image_width, model.image_height),
+                             interpolation=cv2.INTER_AREA)
+        scale = intrinsics.scaled_plain if self._plain_scaling else intrinsics.scaled
+        net_intrinsics = scale(model.image_width, model.image_height)
+        tensor = torch.from_numpy(np.ascontiguousarray(resized)).to(self.device)
+        tensor = tensor.permute(2, 0, 1)[None].float() / 255.0
+        return tensor, net_intrinsics, was_mono
+
+    def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
+        cfg, unit = self.config.scale, self.config.model.depth_unit_m
+        if cfg.mode is ScaleMode.NETWORK:
+            return unit, 'network'
+        if cfg.mode is ScaleMode.FIXED:
+            return cfg.fixed_scale, 'fixed'
+        ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
+                                        cfg.min_ground_pixels)
+        if bool(ground.valid[0]):
+            self._scales.append(cfg.camera_height_m / float(ground.height[0]))
+            return float(np.median(self._scales)), 'camera_height'
+        if self._scales:
+            return float(np.median(self._scales)), 'camera_height_held'
+        return unit, 'camera_height_unavailable'
+
+    # -- the public step ----------------------------------------------------------------
+    @torch.inference_mode()
+    def track(self, stamp_ns: int, image: np.ndarray,
+              intrinsics: Intrinsics) -> Optional[Estimate]:
+        """Process one frame; return its :class:`Estimate`, or None if ``input.stride`` skips it.
+
+        Args:
+            stamp_ns: capture time (ns); must increase.
+            image: ``[H,W,3]`` uint8 RGB, or ``[H,W]`` mono8 (replicated to three channels).
+            intrinsics: of ``image`` (undistorted pinhole).
+
+        """
+        if self._previous is not None and stamp_ns <= self._previous.stamp_ns:
+            raise TrackerError(f'stamp {stamp_ns} ns does not increase (previous '
+                               f'{self._previous.stamp_ns} ns): call reset() on a jump back')
+        self._frames_seen += 1
+        if (self._frames_seen - 1) % self.config.input.stride:
+            return None
+        timings = {}
+        start = time.perf_counter()
+        tensor, net_intrinsics, was_mono = self._preprocess(image, intrinsics)
+        k = net_intrinsics.batch_matrix(1, device=self.device)
+        timings['preprocess'] = 1e3 * (time.perf_counter() - start)
+
+        start = time.perf_counter()
+        model = self.config.model
+        sigma = self.depth_network(tensor)
+        _, depth = disparity_to_depth(sigma, model.min_depth, model.max_depth)
+        timings['depth'] = 1e3 * (time.perf_counter() - start)
+
+        start = time.perf_counter()
+        scale, scale_source = self._scale(depth, k)
+        timings['scale'] = 1e3 * (time.perf_counter() - start)
+
+        previous_T_camera = np.eye(4)
+        quality = float('nan')
+        if self._previous is not None:
+            start = time.perf_counter()
+            forward, inverse = forward_inverse_egomotion(
+                self.egomotion_network, tensor, self._previous.image, depth,
+                self._previous.depth, k, self.config.egomotion.iterations,
+                model.parameterisation, self._convention, final_warp=True)
+            if self.config.egomotion.average_forward_inverse:
+                camera_T_previous = combine_forward_inverse(forward.xi, inverse.xi,
+                                                            model.parameterisation)[0]
+            else:
+                camera_T_previous = target_T_source_from_vector(forward.xi,
+                                                                model.parameterisation)[0]
+            camera_T_previous = camera_T_previous.double().cpu()
+            camera_T_previous[:3, 3] *= scale
+            previous_T_camera = se3.inverse(camera_T_previous).numpy()
+            error = losses.photometric_error(tensor, forward.warp.image)
+            quality = float(losses.masked_mean(error, forward.warp.valid))
+            timings['egomotion'] = 1e3 * (time.perf_counter() - start)
+        self._odom_T_camera = self._odom_T_camera @ previous_T_camera
+        self._previous = _Frame(tensor, sigma, depth, k, stamp_ns)
+        odom_T_base = self._odom_T_camera @ np.linalg.inv(self.base_T_camera)
+        estimate = Estimate(
+            stamp_ns=stamp_ns, index=self._processed, odom_T_base=odom_T_base,
+            odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
+            depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=net_intrinsics,
+            scale=scale, scale_source=scale_source, quality=quality, was_mono=was_mono,
+            timings_ms=timings)
+        self._processed += 1
+        return estimate

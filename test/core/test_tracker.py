@@ -1,0 +1,158 @@
+"""The streaming tracker with oracle networks: exact depth and motion in, exact trajectory out."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from tcsfm_ros.core.config import (Config, EgomotionConfig, InputConfig, ModelConfig,
+                                   Parameterisation, ScaleConfig)
+from tcsfm_ros.core.geometry import se3
+from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.tracker import Tracker, TrackerError
+from tcsfm_ros.data.street import StreetScene
+
+HEIGHT, WIDTH = 64, 192
+INTRINSICS = Intrinsics(718.856, 718.856, 607.1928, 185.2157, 1241, 376).scaled(WIDTH, HEIGHT)
+MIN_DEPTH, MAX_DEPTH = 0.5, 100.0
+
+
+def _render_sequence(frames=8):
+    """Drive forward 1 m per frame with a gentle left turn; return images, depths and poses."""
+    scene = StreetScene(seed=4, half_width_m=5.0)
+    world_T_camera = torch.eye(4, dtype=torch.float64)
+    step = se3.exp(torch.tensor([0.0, 0.0, 1.0, 0.0, -0.02, 0.0], dtype=torch.float64))
+    images, depths, poses = [], [], []
+    for _ in range(frames):
+        image, depth = scene.render(INTRINSICS, world_T_camera)
+        images.append((image.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8))
+        depths.append(depth)
+        poses.append(world_T_camera.clone())
+        world_T_camera = world_T_camera @ step
+    return images, depths, poses
+
+
+class _Lookup:
+    """Find which rendered frame a network input shows (exact pixel equality)."""
+
+    def __init__(self, images):
+        self.tensors = [torch.from_numpy(i).permute(2, 0, 1).float() / 255.0 for i in images]
+
+    def find(self, tensor):
+        for index, known in enumerate(self.tensors):
+            if tensor.shape == known.shape and torch.equal(tensor, known):
+                return index
+        return None
+
+
+class OracleDepth(nn.Module):
+    """Return the sigmoid disparity that decodes to the exact depth of the frame shown."""
+
+    def __init__(self, lookup, depths):
+        super().__init__()
+        self.lookup, self.depths = lookup, depths
+
+    def forward(self, images):
+        out = []
+        for image in images:
+            depth = self.depths[self.lookup.find(image)].clamp(MIN_DEPTH, MAX_DEPTH)
+            min_disp, max_disp = 1 / MAX_DEPTH, 1 / MIN_DEPTH
+            out.append(((1 / depth - min_disp) / (max_disp - min_disp)).float())
+        return torch.stack(out)
+
+
+class OracleEgomotion(nn.Module):
+    """Return the exact xi on the first pass and zero corrections on the feedback passes."""
+
+    def __init__(self, lookup, poses, parameterisation):
+        super().__init__()
+        self.lookup, self.poses, self.parameterisation = lookup, poses, parameterisation
+
+    def forward(self, stacked):
+        out = []
+        for sample in stacked:
+            target, source = self.lookup.find(sample[:3]), self.lookup.find(sample[3:])
+            if target is None or source is None:
+                out.append(torch.zeros(6))
+                continue
+            target_T_source = se3.inverse(self.poses[target]) @ self.poses[source]
+            if self.parameterisation is Parameterisation.SE3_EXP:
+                out.append(se3.log(target_T_source).float())
+            else:  # the warp uses euler(-xi) as source_T_target
+                out.append(-se3.euler_mat2vec(se3.inverse(target_T_source)).float())
+        return torch.stack(out)
+
+
+def _tracker(parameterisation, scale_mode, images, depths, poses, **config):
+    lookup = _Lookup(images)
+    model = ModelConfig(image_height=HEIGHT, image_width=WIDTH, min_depth=MIN_DEPTH,
+                        max_depth=MAX_DEPTH, parameterisation=parameterisation)
+    cfg = Config(model=model, egomotion=EgomotionConfig(iterations=4),
+                 scale=ScaleConfig(mode=scale_mode), **config)
+    networks = (OracleDepth(lookup, depths), OracleEgomotion(lookup, poses, parameterisation))
+    return Tracker(cfg, networks, 'cpu')
+
+
+@pytest.fixture(scope='module')
+def sequence():
+    return _render_sequence()
+
+
+@pytest.mark.parametrize('parameterisation', list(Parameterisation))
+def test_oracle_reproduces_the_trajectory(sequence, parameterisation):
+    images, depths, poses = sequence
+    tracker = _tracker(parameterisation, 'network', images, depths, poses)
+    estimates = [tracker.track(1_000_000 * (i + 1), image, INTRINSICS)
+                 for i, image in enumerate(images)]
+    base_T_camera = tracker.base_T_camera
+    for estimate, world_T_camera in zip(estimates, poses):
+        # odom is the base frame at the first frame: odom_T_camera = base_T_camera @ cam0_T_cam.
+        expected = base_T_camera @ world_T_camera.numpy()
+        assert np.abs(estimate.odom_T_camera[:3, 3] - expected[:3, 3]).max() < 1e-4
+        assert np.abs(estimate.odom_T_camera[:3, :3] - expected[:3, :3]).max() < 1e-5
+        assert estimate.scale == 1.0 and estimate.scale_source == 'network'
+    # Driving forward along the optical axis moves base_link along +x (REP-103 / REP-105).
+    final = estimates[-1].odom_T_base
+    assert final[0, 3] > 6.5 and abs(final[2, 3]) < 1e-3
+    # Turning left (negative rotation about the optical y axis, which points down) is +yaw.
+    assert math.atan2(final[1, 0], final[0, 0]) > 0.1
+    assert estimates[1].quality < 0.1
+    assert math.isnan(estimates[0].quality)
+
+
+def test_camera_height_scale_is_recovered(sequence):
+    images, depths, poses = sequence
+    # Depth the oracle reports in a unit of 2 m: the true scale is 2 m per unit.
+    half = [d / 2 for d in depths]
+    half_poses = []
+    for pose in poses:
+        scaled = pose.clone()
+        scaled[:3, 3] /= 2
+        half_poses.append(scaled)
+    tracker = _tracker(Parameterisation.SE3_EXP, 'camera_height', images, half, half_poses)
+    estimates = [tracker.track(i + 1, image, INTRINSICS) for i, image in enumerate(images)]
+    for estimate in estimates:
+        assert estimate.scale_source == 'camera_height'
+        assert abs(estimate.scale / 2.0 - 1.0) < 0.02
+    travelled = np.linalg.norm(estimates[-1].odom_T_base[:3, 3])
+    assert abs(travelled - np.linalg.norm(poses[-1][:3, 3].numpy())) < 0.02 * travelled
+
+
+def test_input_errors_and_stride(sequence):
+    images, depths, poses = sequence
+    tracker = _tracker(Parameterisation.SE3_EXP, 'network', images, depths, poses,
+                       input=InputConfig(stride=2))
+    assert tracker.track(1, images[0], INTRINSICS) is not None
+    assert tracker.track(2, images[1], INTRINSICS) is None
+    with pytest.raises(TrackerError, match='does not increase'):
+        tracker.track(1, images[2], INTRINSICS)
+    assert tracker.track(3, images[2], INTRINSICS) is not None  # the bad call was not counted
+    fresh = _tracker(Parameterisation.SE3_EXP, 'network', images, depths, poses)
+    with pytest.raises(TrackerError, match='intrinsics are for'):
+        fresh.track(10, images[2], INTRINSICS.scaled(96, 32))
+    with pytest.raises(TrackerError, match='uint8'):
+        fresh.track(10, images[2].astype(np.float32), INTRINSICS)
+    with pytest.raises(TrackerError, match='HxW'):
+        fresh.track(10, np.zeros((0, 5, 3), np.uint8), INTRINSICS)
