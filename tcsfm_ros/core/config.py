@@ -305,7 +305,8 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    input: InputConfig = field(default_factory=InputConfig)  # noqa: A003 (the dotted names input.* are the interface)
+    # The dotted names input.* are the documented interface, hence the builtin's name.
+    input: InputConfig = field(default_factory=InputConfig)  # noqa: A003
 
     def to_dict(self) -> Dict[str, Dict[str, Any]]:
         """Plain nested dict of built-in types (YAML/JSON/checkpoint safe)."""
