@@ -296,6 +296,48 @@ class InputConfig:
                  'must be an integer >= 1', self.stride)
 
 
+class PFTMode(str, enum.Enum):
+    """Test-time parameter fine-tuning of the depth encoder."""
+
+    OFF = 'off'
+    PER_FRAME = 'per_frame'   # a fresh copy of the trained weights per window (the paper)
+    CONTINUAL = 'continual'   # keep adapting one copy across the stream
+
+
+@dataclass(frozen=True)
+class PFTConfig:
+    """Parameter fine-tuning (DESIGN.md §1).
+
+    Attributes:
+        mode: see :class:`PFTMode`.
+        epochs: optimisation steps per window.
+        average_last: average the predictions of this many last epochs.
+        learning_rate: Adam learning rate on the depth encoder.
+        prior_weight: weight of the (1 - SSIM)/2 prior towards the initial disparity.
+
+    """
+
+    mode: PFTMode = PFTMode.OFF
+    epochs: int = 20
+    average_last: int = 5
+    learning_rate: float = 2e-4
+    prior_weight: float = 0.1
+
+    def __post_init__(self):
+        """Validate every field."""
+        s = 'pft'
+        object.__setattr__(self, 'mode', _enum_field(s, 'mode', PFTMode, self.mode))
+        _require(isinstance(self.epochs, int) and self.epochs >= 1, s, 'epochs',
+                 'must be an integer >= 1', self.epochs)
+        _require(isinstance(self.average_last, int) and 1 <= self.average_last <= self.epochs,
+                 s, 'average_last', f'must be an integer in 1..epochs ({self.epochs})',
+                 self.average_last)
+        for name in ('learning_rate', 'prior_weight'):
+            value = getattr(self, name)
+            _require(isinstance(value, (int, float)) and 0.0 <= value < float('inf'), s, name,
+                     'must be a finite non-negative number', value)
+
+
 @dataclass(frozen=True)
 class Config:
     """All core sections."""
@@ -304,6 +346,7 @@ class Config:
     egomotion: EgomotionConfig = field(default_factory=EgomotionConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)
+    pft: PFTConfig = field(default_factory=PFTConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     # The dotted names input.* are the documented interface, hence the builtin's name.
     input: InputConfig = field(default_factory=InputConfig)  # noqa: A003

@@ -7,8 +7,9 @@ One implementation serves the ROS node, bag replay, evaluation and benchmarks. P
    rescaled the way the model expects (pixel-centre correct for ours, the authors' plain
    scaling for imported checkpoints);
 2. depth of the new frame, computed once and cached for the next frame;
-3. T-pass feedback-coupled egomotion between the previous frame (source) and this one
-   (target), optionally averaged with the inverse direction;
+3. optional PFT of the depth encoder on the window (``pft.mode``), then the T-pass
+   feedback-coupled egomotion between the previous frame (source) and this one (target) on
+   the (refined) depth, optionally averaged with the inverse direction;
 4. scale (network unit, camera height with a temporal median, or fixed) and integration:
    ``odom_T_base`` per REP-105 (the odometry frame is the base frame at the first frame).
 
@@ -26,13 +27,14 @@ import torch
 from torch import nn
 
 from tcsfm_ros.core import losses
-from tcsfm_ros.core.config import Config, ScaleMode, WarpConventionName
+from tcsfm_ros.core.config import Config, PFTMode, ScaleMode, WarpConventionName
 from tcsfm_ros.core.coupling import (combine_forward_inverse, forward_inverse_egomotion,
                                      target_T_source_from_vector)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
 from tcsfm_ros.core.networks.depth import disparity_to_depth
+from tcsfm_ros.core.pft import DepthFineTuner
 from tcsfm_ros.core.scale import estimate_camera_height
 
 
@@ -107,6 +109,11 @@ class Tracker:
             base_R_camera, torch.tensor(camera.base_T_camera_xyz, dtype=torch.float64)).numpy()
         # Up (base +z) seen from the camera: the expected ground normal.
         self._up = base_R_camera.T[:, 2].float().to(self.device)
+        self._fine_tuner = None
+        if config.pft.mode is not PFTMode.OFF:
+            self._fine_tuner = DepthFineTuner(self.depth_network, self.egomotion_network,
+                                              model, config.loss, config.pft,
+                                              config.egomotion.iterations)
         self.reset()
 
     def reset(self):
@@ -116,6 +123,8 @@ class Tracker:
         self._scales = deque(maxlen=self.config.scale.filter_window)
         self._frames_seen = 0
         self._processed = 0
+        if getattr(self, '_fine_tuner', None) is not None:
+            self._fine_tuner.reset()
 
     # -- stages -------------------------------------------------------------------------
     def _preprocess(self, image: np.ndarray, intrinsics: Intrinsics):
@@ -163,7 +172,7 @@ class Tracker:
         return unit, 'camera_height_unavailable'
 
     # -- the public step ----------------------------------------------------------------
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: PFT needs autograd on tensors made here
     def track(self, stamp_ns: int, image: np.ndarray,
               intrinsics: Intrinsics) -> Optional[Estimate]:
         """Process one frame; return its :class:`Estimate`, or None if ``input.stride`` skips it.
@@ -189,8 +198,12 @@ class Tracker:
         start = time.perf_counter()
         model = self.config.model
         sigma = self.depth_network(tensor)
-        _, depth = disparity_to_depth(sigma, model.min_depth, model.max_depth)
         timings['depth'] = 1e3 * (time.perf_counter() - start)
+        if self._fine_tuner is not None and self._previous is not None:
+            start = time.perf_counter()
+            sigma = self._fine_tuner.refine(tensor, [self._previous.image], k)
+            timings['pft'] = 1e3 * (time.perf_counter() - start)
+        _, depth = disparity_to_depth(sigma, model.min_depth, model.max_depth)
 
         start = time.perf_counter()
         scale, scale_source = self._scale(depth, k)

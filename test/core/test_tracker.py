@@ -7,8 +7,9 @@ import pytest
 import torch
 from torch import nn
 
+from tcsfm_ros.core.checkpoint import build_networks
 from tcsfm_ros.core.config import (Config, EgomotionConfig, InputConfig, ModelConfig,
-                                   Parameterisation, ScaleConfig)
+                                   Parameterisation, PFTConfig, ScaleConfig)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.tracker import Tracker, TrackerError
@@ -156,3 +157,17 @@ def test_input_errors_and_stride(sequence):
         fresh.track(10, images[2].astype(np.float32), INTRINSICS)
     with pytest.raises(TrackerError, match='HxW'):
         fresh.track(10, np.zeros((0, 5, 3), np.uint8), INTRINSICS)
+
+
+def test_tracker_runs_pft_per_frame_with_real_networks(sequence):
+    images, _, _ = sequence
+    model = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
+                        egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+    cfg = Config(model=model, pft=PFTConfig(mode='per_frame', epochs=2, average_last=1))
+    torch.manual_seed(0)
+    tracker = Tracker(cfg, build_networks(model), 'cpu')
+    first = tracker.track(1, images[0], INTRINSICS)
+    second = tracker.track(2, images[1], INTRINSICS)
+    assert 'pft' not in first.timings_ms and second.timings_ms['pft'] > 0
+    assert second.depth.shape == (HEIGHT, WIDTH) and np.isfinite(second.depth).all()
+    assert np.isfinite(second.odom_T_base).all() and np.isfinite(second.quality)
