@@ -66,6 +66,7 @@ setup(
     entry_points={
         'console_scripts': [
             'tcsfm = tcsfm_ros.cli.main:main',
+            'vo_node = tcsfm_ros.ros.vo_node:main',
         ],
     },
 )

@@ -1,0 +1,111 @@
+"""ROS parameters of ``vo_node``: the core config's dotted names plus the node's own.
+
+Core sections (``egomotion.*``, ``scale.*``, ``pft.*``, ``camera.*``, ``input.*``) mirror
+:class:`tcsfm_ros.core.config.Config` field by field, with its defaults; the ``model`` section
+comes from the checkpoint and is not a parameter. Validation is the core's: an invalid value
+stops the node at start-up with a message naming the parameter.
+"""
+
+import dataclasses
+from dataclasses import dataclass
+import enum
+from typing import Any, Dict
+
+from tcsfm_ros.core.config import Config, ConfigError
+
+CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input')
+
+
+@dataclass(frozen=True)
+class NodeParameters:
+    """The node's own parameters (frames, queue, outputs, model)."""
+
+    model_path: str = ''
+    model_preset: str = ''          # for the authors' best_model.pt: 'authors_kitti'
+    device: str = 'auto'            # auto | cpu | cuda | cuda:N
+    queue_mode: str = 'latest'      # latest (robots) | all (bag replay: nothing dropped)
+    queue_size: int = 2
+    image_transport: str = 'raw'    # raw | compressed
+    odom_frame: str = 'odom'
+    base_frame: str = 'base_link'
+    publish_tf: bool = True
+    path_max_length: int = 1000
+    depth_resolution: str = 'network'  # network | input
+    publish_points: bool = False
+    points_decimation: int = 4
+    diagnostics_period_s: float = 1.0
+    lost_quality: float = 0.3       # a residual above this counts as lost
+
+    def validate(self):
+        """Raise :class:`ConfigError` naming the first invalid parameter."""
+        checks = [
+            ('queue.mode', self.queue_mode in ('latest', 'all'), "'latest' or 'all'"),
+            ('queue.size', isinstance(self.queue_size, int) and self.queue_size >= 1, '>= 1'),
+            ('image_transport', self.image_transport in ('raw', 'compressed'),
+             "'raw' or 'compressed'"),
+            ('device', self.device == 'auto' or self.device == 'cpu'
+             or self.device.startswith('cuda'), "'auto', 'cpu', 'cuda' or 'cuda:N'"),
+            ('path.max_length', self.path_max_length >= 1, '>= 1'),
+            ('depth.resolution', self.depth_resolution in ('network', 'input'),
+             "'network' or 'input'"),
+            ('points.decimation', self.points_decimation >= 1, '>= 1'),
+            ('diagnostics.period_s', self.diagnostics_period_s > 0, '> 0'),
+            ('lost_quality', self.lost_quality > 0, '> 0'),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f'{name}: must be {expected}')
+
+
+# ROS name -> NodeParameters field (dots group related parameters in YAML).
+NODE_PARAMETER_NAMES = {
+    'model_path': 'model_path', 'model_preset': 'model_preset', 'device': 'device',
+    'queue.mode': 'queue_mode', 'queue.size': 'queue_size',
+    'image_transport': 'image_transport', 'frames.odom': 'odom_frame',
+    'frames.base': 'base_frame', 'publish_tf': 'publish_tf',
+    'path.max_length': 'path_max_length', 'depth.resolution': 'depth_resolution',
+    'points.publish': 'publish_points', 'points.decimation': 'points_decimation',
+    'diagnostics.period_s': 'diagnostics_period_s', 'lost_quality': 'lost_quality',
+}
+
+
+def _ros_value(value):
+    """Convert a config default to a type ROS parameters hold."""
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, tuple):
+        return [float(v) for v in value]
+    return value
+
+
+def default_parameters() -> Dict[str, Any]:
+    """Return every parameter name with its default (what ``declare_parameter`` gets)."""
+    defaults = {}
+    config = Config()
+    for section in CORE_SECTIONS:
+        values = getattr(config, section)
+        for f in dataclasses.fields(values):
+            defaults[f'{section}.{f.name}'] = _ros_value(getattr(values, f.name))
+    node = NodeParameters()
+    for ros_name, field_name in NODE_PARAMETER_NAMES.items():
+        defaults[ros_name] = getattr(node, field_name)
+    return defaults
+
+
+def build_config(values: Dict[str, Any], model_config: Config) -> Config:
+    """Return the core config: the checkpoint's ``model_config`` with parameter values on top."""
+    overrides = {name: value for name, value in values.items()
+                 if name.split('.', 1)[0] in CORE_SECTIONS}
+    for name in ('camera.base_T_camera_xyz', 'camera.base_T_camera_rpy'):
+        if name in overrides:
+            overrides[name] = tuple(overrides[name])
+    return model_config.with_overrides(overrides)
+
+
+def build_node_parameters(values: Dict[str, Any]) -> NodeParameters:
+    """Return the validated node parameters."""
+    kwargs = {field_name: values[ros_name] for ros_name, field_name in NODE_PARAMETER_NAMES.items()
+              if ros_name in values}
+    parameters = NodeParameters(**kwargs)
+    parameters.validate()
+    return parameters

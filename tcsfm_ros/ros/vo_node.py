@@ -1,0 +1,378 @@
+"""``vo_node``: the tracker behind a thin ROS 2 shell.
+
+The image callback only converts and enqueues; a worker thread runs
+:class:`tcsfm_ros.core.tracker.Tracker` and publishes, stamped with the input image's stamp:
+``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link``), ``depth/image`` (32FC1 m, REP-118) and
+``depth/camera_info``, ``path``, optionally ``depth/points``, TF when tf2_ros is importable, and
+``/diagnostics``. Service ``~/reset`` restarts tracking without a jump in the published pose.
+"""
+
+from collections import deque
+import glob
+import os
+import sys
+import threading
+import time
+from typing import Optional
+
+import cv2
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from std_srvs.srv import Trigger
+import torch
+
+from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
+from tcsfm_ros.core.config import Config, ConfigError
+from tcsfm_ros.core.tracker import Tracker, TrackerError
+from tcsfm_ros.ros import conversions
+from tcsfm_ros.ros.params import build_config, build_node_parameters, default_parameters
+
+try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
+    from tf2_ros import TransformBroadcaster
+except ImportError:  # pragma: no cover - depends on the installation
+    TransformBroadcaster = None
+
+
+class StartupError(RuntimeError):
+    """The node cannot start; the message says which parameter or file is at fault."""
+
+
+def shipped_model_dir() -> Optional[str]:
+    """Return the installed ``share/tcsfm_ros/models`` folder (ament index or Python prefix)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return os.path.join(get_package_share_directory('tcsfm_ros'), 'models')
+    except Exception:  # noqa: B902 - ament_index is absent from the wheels or not indexed
+        candidate = os.path.join(sys.prefix, 'share', 'tcsfm_ros', 'models')
+        return candidate if os.path.isdir(candidate) else None
+
+
+def select_device(name: str) -> torch.device:
+    """Resolve ``auto|cpu|cuda|cuda:N``; a CUDA request without CUDA is a startup error."""
+    if name == 'auto':
+        return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
+    device = torch.device(name)
+    if device.type == 'cuda' and not torch.cuda.is_available():
+        raise StartupError(f'device: {name!r} requested but CUDA is not available')
+    return device
+
+
+class _Counters:
+    def __init__(self):
+        self.received = 0
+        self.processed = 0
+        self.dropped = 0
+        self.rejected = 0
+        self.latencies_ms = deque(maxlen=200)
+        self.last_problem = ''
+
+
+class VoNode(Node):
+    """Monocular visual odometry node (see the module docstring for its interface)."""
+
+    def __init__(self, networks=None, model_config: Optional[Config] = None, **node_kwargs):
+        """Declare parameters, load the model, start the worker.
+
+        ``networks`` and ``model_config`` inject networks instead of loading ``model_path``
+        (tests and embedding use this); otherwise the checkpoint provides both.
+        """
+        super().__init__('vo_node', **node_kwargs)
+        defaults = default_parameters()
+        for name, value in defaults.items():
+            self.declare_parameter(name, value)
+        values = {name: self.get_parameter(name).value for name in defaults}
+        try:
+            self.params = build_node_parameters(values)
+            if networks is None:
+                networks, model_config = self._load_model()
+            self.config = build_config(values, model_config or Config())
+        except (ConfigError, CheckpointError) as error:
+            raise StartupError(str(error)) from None
+        self.device = select_device(self.params.device)
+        self.tracker = Tracker(self.config, networks, self.device)
+        self.get_logger().info(f'tracking on {self.device} '
+                               f'({self.config.egomotion.iterations} egomotion passes, '
+                               f'pft {self.config.pft.mode.value}, scale '
+                               f'{self.config.scale.mode.value}, queue {self.params.queue_mode})')
+
+        if self.params.queue_mode == 'all':
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        else:
+            qos = qos_profile_sensor_data
+        self._camera_model = None
+        self._camera_info_key = None
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, qos)
+        if self.params.image_transport == 'compressed':
+            self.create_subscription(CompressedImage, 'image/compressed', self._on_image, qos)
+        else:
+            self.create_subscription(Image, 'image', self._on_image, qos)
+        out_qos = QoSProfile(depth=10) if self.params.queue_mode == 'latest' else QoSProfile(
+            history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', out_qos)
+        self._depth_pub = self.create_publisher(Image, 'depth/image', out_qos)
+        self._depth_info_pub = self.create_publisher(CameraInfo, 'depth/camera_info', out_qos)
+        self._path_pub = self.create_publisher(Path, 'path', out_qos)
+        self._points_pub = self.create_publisher(PointCloud2, 'depth/points', out_qos) \
+            if self.params.publish_points else None
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._tf = TransformBroadcaster(self) \
+            if TransformBroadcaster is not None and self.params.publish_tf else None
+        self.create_service(Trigger, '~/reset', self._on_reset)
+
+        self._path = deque(maxlen=self.params.path_max_length)
+        self._anchor = np.eye(4)          # odom_T_(tracker's odom) after resets
+        self._last_odom_T_base = np.eye(4)
+        self._last_stamp_ns = None
+        self._state = 'waiting for camera_info'
+        self._counters = _Counters()
+        bound = self.params.queue_size if self.params.queue_mode == 'latest' else None
+        self._queue = deque(maxlen=bound)
+        self._condition = threading.Condition()
+        self._reset_requested = False
+        self._stopping = False
+        self._busy_since = None
+        self._worker = threading.Thread(target=self._work, name='vo_worker', daemon=True)
+        self._worker.start()
+        self._diag_window = (time.monotonic(), 0, 0)
+        self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
+
+    # -- start-up -----------------------------------------------------------------------
+    def _load_model(self):
+        path = self.params.model_path
+        if not path:
+            folder = shipped_model_dir()
+            found = sorted(glob.glob(os.path.join(folder, '*.pt'))) if folder else []
+            if not found:
+                raise StartupError('model_path: not set, and no shipped model was found in '
+                                   f'{folder or "share/tcsfm_ros/models"}')
+            path = found[0]
+        checkpoint = load_checkpoint(path, self.params.model_preset or None)
+        self.get_logger().info(f'model {path} ({checkpoint.metadata.get("source_format")})')
+        return checkpoint.networks('cpu'), checkpoint.config
+
+    # -- callbacks: convert and enqueue ---------------------------------------------------
+    def _on_camera_info(self, msg: CameraInfo):
+        key = (tuple(msg.k), tuple(msg.p), tuple(msg.d), msg.distortion_model, msg.width,
+               msg.height)
+        if key == self._camera_info_key:  # unchanged: keep the cached model (and its maps)
+            return
+        try:
+            self._camera_model = conversions.CameraModel(msg)
+            self._camera_info_key = key
+        except ValueError as error:
+            self._counters.last_problem = f'camera_info rejected: {error}'
+            self.get_logger().warn(self._counters.last_problem, throttle_duration_sec=5.0)
+
+    def _on_image(self, msg):
+        self._counters.received += 1
+        received = time.monotonic()
+        camera = self._camera_model
+        if camera is None:
+            self._counters.rejected += 1
+            self._counters.last_problem = 'no camera_info received yet'
+            self.get_logger().warn('image dropped: no camera_info received yet on '
+                                   f'{self.resolve_topic_name("camera_info")}',
+                                   throttle_duration_sec=5.0)
+            return
+        try:
+            image = camera.undistort(conversions.image_to_array(msg))
+        except ValueError as error:
+            self._counters.rejected += 1
+            self._counters.last_problem = f'image rejected: {error}'
+            self.get_logger().warn(self._counters.last_problem, throttle_duration_sec=5.0)
+            return
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self._condition:
+            if self._queue.maxlen is not None and len(self._queue) == self._queue.maxlen:
+                self._counters.dropped += 1
+            self._queue.append((stamp_ns, msg.header, image, camera.intrinsics, received))
+            self._condition.notify()
+
+    def _on_reset(self, request, response):
+        with self._condition:
+            self._reset_requested = True
+            self._condition.notify()
+        response.success = True
+        response.message = 'tracking restarts at the next frame; the pose continues from ' \
+                           'the last published one'
+        return response
+
+    # -- worker: track and publish ------------------------------------------------------
+    def _work(self):
+        while True:
+            with self._condition:
+                while not self._queue and not self._stopping and not self._reset_requested:
+                    self._condition.wait(0.5)
+                if self._stopping:
+                    return
+                if self._reset_requested:
+                    self._reset_requested = False
+                    self._restart('reset requested')
+                if not self._queue:
+                    continue
+                stamp_ns, header, image, intrinsics, received = self._queue.popleft()
+            self._busy_since = time.monotonic()
+            try:
+                self._process(stamp_ns, header, image, intrinsics, received)
+            except Exception as error:  # noqa: B902 - a bad frame must not kill the node
+                self._counters.rejected += 1
+                self._counters.last_problem = f'frame at {stamp_ns} ns failed: {error}'
+                self.get_logger().error(self._counters.last_problem,
+                                        throttle_duration_sec=5.0)
+            finally:
+                self._busy_since = None
+
+    def _restart(self, reason: str):
+        """Restart the tracker; the next pose continues from the last published one."""
+        self._anchor = self._last_odom_T_base.copy()
+        self.tracker.reset()
+        self._last_stamp_ns = None
+        self.get_logger().info(f'tracking restarted: {reason}')
+
+    def _process(self, stamp_ns, header, image, intrinsics, received):
+        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+            self.get_logger().warn(f'stamp went back from {self._last_stamp_ns} to {stamp_ns} '
+                                   'ns (bag loop?): restarting tracking',
+                                   throttle_duration_sec=5.0)
+            self._restart('stamp went back')
+        try:
+            estimate = self.tracker.track(stamp_ns, image, intrinsics)
+        except TrackerError as error:
+            self._counters.rejected += 1
+            self._counters.last_problem = str(error)
+            self.get_logger().warn(f'frame rejected: {error}', throttle_duration_sec=5.0)
+            return
+        if estimate is None:  # input.stride skipped it
+            return
+        if not (np.isfinite(estimate.odom_T_base).all() and np.isfinite(estimate.depth).any()):
+            self._state = 'error: non-finite output'
+            self._counters.last_problem = 'non-finite output: not published, tracker reset'
+            self.get_logger().error(self._counters.last_problem, throttle_duration_sec=5.0)
+            self._restart('non-finite output')
+            return
+        previous = self._last_odom_T_base if self._last_stamp_ns is not None else None
+        dt_s = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns else 0.0
+        odom_T_base = self._anchor @ estimate.odom_T_base
+        self._publish(header, estimate, odom_T_base, previous, dt_s)
+        self._last_odom_T_base = odom_T_base
+        self._last_stamp_ns = stamp_ns
+        self._counters.processed += 1
+        self._counters.latencies_ms.append(1e3 * (time.monotonic() - received))
+
+    def _publish(self, header, estimate, odom_T_base, previous, dt_s):
+        odom_header = type(header)()
+        odom_header.stamp = header.stamp
+        odom_header.frame_id = self.params.odom_frame
+        odometry, lost = conversions.odometry_message(
+            odom_header, self.params.base_frame, odom_T_base, previous, dt_s, estimate.quality,
+            self.params.lost_quality)
+        self._state = 'lost' if lost and estimate.index > 0 else 'tracking'
+        self._odom_pub.publish(odometry)
+        self._scale = (estimate.scale, estimate.scale_source)
+        if self._tf is not None:
+            self._tf.sendTransform(conversions.transform_stamped(
+                odom_header, self.params.base_frame, odom_T_base))
+        self._path.append(conversions.pose_stamped(odom_header, odom_T_base))
+        path = Path()
+        path.header = odom_header
+        path.poses = list(self._path)
+        self._path_pub.publish(path)
+
+        depth, intrinsics = estimate.depth, estimate.intrinsics
+        if self.params.depth_resolution == 'input':
+            camera = self._camera_model.intrinsics
+            depth = cv2.resize(depth, (camera.width, camera.height),
+                               interpolation=cv2.INTER_NEAREST)
+            intrinsics = camera if not self.config.input.crop else intrinsics.scaled(
+                camera.width, camera.height)
+        max_range = self.config.model.max_depth * estimate.scale * 0.999
+        depth_header = type(header)()
+        depth_header.stamp = header.stamp
+        depth_header.frame_id = header.frame_id
+        self._depth_pub.publish(conversions.depth_message(depth_header, depth, max_range))
+        self._depth_info_pub.publish(conversions.camera_info_message(depth_header, intrinsics))
+        if self._points_pub is not None:
+            self._points_pub.publish(conversions.point_cloud_message(
+                depth_header, np.where(depth < max_range, depth, np.nan), intrinsics,
+                self.params.points_decimation))
+
+    # -- diagnostics ----------------------------------------------------------------------
+    def _publish_diagnostics(self):
+        now = time.monotonic()
+        start, received0, processed0 = self._diag_window
+        period = max(now - start, 1e-6)
+        counters = self._counters
+        fps_in = (counters.received - received0) / period
+        fps_out = (counters.processed - processed0) / period
+        self._diag_window = (now, counters.received, counters.processed)
+        latency = float(np.median(counters.latencies_ms)) if counters.latencies_ms else 0.0
+        busy = self._busy_since
+        stalled = busy is not None and now - busy > 10.0
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: visual odometry'
+        status.hardware_id = str(self.device)
+        if stalled or self._state.startswith('error'):
+            status.level = DiagnosticStatus.ERROR
+            status.message = 'worker stalled' if stalled else self._state
+        elif self._state != 'tracking' or counters.dropped:
+            status.level = DiagnosticStatus.WARN
+            status.message = self._state if self._state != 'tracking' else 'dropping frames'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'tracking'
+        scale, source = getattr(self, '_scale', (float('nan'), 'none yet'))
+        values = {'device': str(self.device), 'fps_in': f'{fps_in:.2f}',
+                  'fps_out': f'{fps_out:.2f}', 'received': str(counters.received),
+                  'processed': str(counters.processed), 'dropped': str(counters.dropped),
+                  'rejected': str(counters.rejected), 'latency_ms_median': f'{latency:.1f}',
+                  'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
+                  'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem}
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self._diag_pub.publish(array)
+
+    def stop(self, timeout_s: float = 5.0):
+        """Stop the worker: it finishes the frame in hand, then exits."""
+        with self._condition:
+            self._stopping = True
+            self._condition.notify_all()
+        self._worker.join(timeout_s)
+
+    def destroy_node(self):
+        """Stop the worker before the node goes."""
+        self.stop()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run the node until SIGINT/SIGTERM (``ros2 run tcsfm_ros vo_node``)."""
+    rclpy.init(args=args)
+    try:
+        node = VoNode()
+    except StartupError as error:
+        print(f'vo_node: cannot start: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""vo_node over real DDS: every frame in, one Odometry out, the outputs well formed."""
+
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+import torch  # noqa: E402
+
+from tcsfm_ros.core.checkpoint import build_networks  # noqa: E402
+from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
+from tcsfm_ros.core.geometry import se3  # noqa: E402
+from tcsfm_ros.core.geometry.camera import Intrinsics  # noqa: E402
+from tcsfm_ros.data.street import StreetScene  # noqa: E402
+from tcsfm_ros.ros.vo_node import StartupError, VoNode  # noqa: E402
+
+HEIGHT, WIDTH = 64, 192
+INTRINSICS = Intrinsics(718.856, 718.856, 607.1928, 185.2157, 1241, 376).scaled(WIDTH, HEIGHT)
+MODEL = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
+                    egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _frames(count):
+    scene = StreetScene(seed=7, half_width_m=5.0)
+    step = se3.exp(torch.tensor([0.0, 0.0, 0.8, 0.0, -0.01, 0.0], dtype=torch.float64))
+    pose = torch.eye(4, dtype=torch.float64)
+    images = []
+    for _ in range(min(count, 40)):  # the camera loops over a 40-frame drive
+        image, _ = scene.render(INTRINSICS, pose)
+        images.append((image.permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+        pose = pose @ step
+    return [images[i % len(images)] for i in range(count)]
+
+
+def _image_msg(image, stamp_ns):
+    msg = Image()
+    msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    msg.header.frame_id = 'camera_optical_frame'
+    msg.height, msg.width = image.shape[:2]
+    msg.encoding = 'rgb8'
+    msg.step = 3 * image.shape[1]
+    msg.data = image.tobytes()
+    return msg
+
+
+def _info_msg(stamp):
+    msg = CameraInfo()
+    msg.header.stamp = stamp
+    msg.header.frame_id = 'camera_optical_frame'
+    msg.width, msg.height = WIDTH, HEIGHT
+    i = INTRINSICS
+    msg.k = [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0]
+    msg.p = [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    return msg
+
+
+class Harness:
+    """A vo_node, a camera publisher and output recorders in one process, spun in a thread."""
+
+    def __init__(self, overrides):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        namespace = '/t' + uuid.uuid4().hex[:8]
+        torch.manual_seed(0)
+        parameters = [Parameter(k, value=v) for k, v in overrides.items()]
+        self.node = VoNode(networks=build_networks(MODEL), model_config=Config(model=MODEL),
+                           context=self.context, namespace=namespace,
+                           parameter_overrides=parameters)
+        self.io = rclpy.create_node('harness', context=self.context, namespace=namespace)
+        self.image_pub = self.io.create_publisher(Image, 'image', RELIABLE)
+        self.info_pub = self.io.create_publisher(CameraInfo, 'camera_info', RELIABLE)
+        self.odometry, self.depth, self.paths, self.diagnostics = [], [], [], []
+        self.io.create_subscription(Odometry, 'odom', self.odometry.append, RELIABLE)
+        self.io.create_subscription(Image, 'depth/image', self.depth.append, RELIABLE)
+        self.io.create_subscription(Path, 'path', self.paths.append, RELIABLE)
+        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+        self.reset_client = self.io.create_client(Trigger, 'vo_node/reset')
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.io)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 10
+        while self.image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def publish(self, images, first_stamp_ns, period_ns=100_000_000):
+        stamps = []
+        for index, image in enumerate(images):
+            msg = _image_msg(image, first_stamp_ns + index * period_ns)
+            self.info_pub.publish(_info_msg(msg.header.stamp))
+            self.image_pub.publish(msg)
+            stamps.append(first_stamp_ns + index * period_ns)
+        return stamps
+
+    def wait_for(self, count, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while len(self.odometry) < count and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)  # anything extra would arrive now
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.io.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def _stamp_ns(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_every_frame_gives_one_odometry_in_all_mode():
+    harness = Harness({'queue.mode': 'all', 'path.max_length': 100})
+    try:
+        # The first frames may go out before discovery finishes: send camera_info first.
+        harness.info_pub.publish(_info_msg(Time()))
+        time.sleep(0.5)
+        stamps = harness.publish(_frames(500), 1_000_000_000)
+        harness.wait_for(500, timeout_s=240)
+        odometry = harness.odometry
+        assert len(odometry) == 500, f'{len(odometry)} Odometry messages for 500 frames'
+        assert [_stamp_ns(m) for m in odometry] == stamps
+        for msg in odometry:
+            assert msg.header.frame_id == 'odom' and msg.child_frame_id == 'base_link'
+            covariance = np.array(msg.pose.covariance)
+            assert np.isfinite(covariance).all() and np.all(np.diag(covariance.reshape(6, 6)) > 0)
+        depth = harness.depth[-1]
+        assert (depth.encoding, depth.height, depth.width) == ('32FC1', HEIGHT, WIDTH)
+        assert depth.header.frame_id == 'camera_optical_frame'
+        values = np.frombuffer(bytes(depth.data), np.float32)
+        assert np.isfinite(values).mean() > 0.5
+        lengths = [len(p.poses) for p in harness.paths]
+        assert lengths[:3] == [1, 2, 3] and max(lengths) == 100 and lengths[-1] == 100
+        assert harness.diagnostics, 'no /diagnostics within the run'
+        keys = {kv.key: kv.value for kv in harness.diagnostics[-1].status[0].values}
+        assert keys['device'] == 'cpu' and int(keys['processed']) == 500
+        assert keys['dropped'] == '0'
+    finally:
+        harness.close()
+
+
+def test_reset_reanchors_without_a_jump():
+    harness = Harness({'queue.mode': 'all'})
+    try:
+        harness.info_pub.publish(_info_msg(Time()))
+        time.sleep(0.5)
+        frames = _frames(20)
+        harness.publish(frames[:10], 1_000_000_000)
+        harness.wait_for(10, timeout_s=60)
+        future = harness.reset_client.call_async(Trigger.Request())
+        deadline = time.monotonic() + 10
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert future.done() and future.result().success
+        harness.publish(frames[10:], 3_000_000_000)
+        harness.wait_for(20, timeout_s=60)
+        assert len(harness.odometry) == 20
+        before, after = harness.odometry[9].pose.pose, harness.odometry[10].pose.pose
+        jump = np.linalg.norm([after.position.x - before.position.x,
+                               after.position.y - before.position.y,
+                               after.position.z - before.position.z])
+        assert jump < 1e-9, f'pose jumped by {jump} m across the reset'
+    finally:
+        harness.close()
+
+
+def test_invalid_parameter_is_refused_at_startup_naming_it():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        with pytest.raises(StartupError, match='egomotion.iterations'):
+            VoNode(networks=build_networks(MODEL), model_config=Config(model=MODEL),
+                   context=context, parameter_overrides=[Parameter('egomotion.iterations',
+                                                                   value=0)])
+        with pytest.raises(StartupError, match='queue.mode'):
+            VoNode(networks=build_networks(MODEL), model_config=Config(model=MODEL),
+                   context=context, parameter_overrides=[Parameter('queue.mode',
+                                                                   value='sometimes')])
+    finally:
+        rclpy.shutdown(context=context)
