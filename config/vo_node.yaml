@@ -1,0 +1,49 @@
+# vo_node parameters (ros2 run tcsfm_ros vo_node --ros-args --params-file config/vo_node.yaml).
+# Nested keys are the dotted parameter names (egomotion.iterations, scale.mode, ...); the core
+# sections mirror tcsfm_ros.core.config field by field and are validated there. The model's own
+# settings (resolution, depth range, parameterisation, warp convention) come from the checkpoint.
+/**:
+  ros__parameters:
+    model_path: ''              # checkpoint (ours or the authors' best_model.pt); '' = shipped
+    model_preset: ''            # the authors' best_model.pt needs 'authors_kitti'
+    device: auto                # auto | cpu | cuda | cuda:N
+    queue:
+      mode: latest              # latest: bounded, drops counted (robots); all: nothing dropped
+      size: 2                   # frames held in latest mode
+    image_transport: raw        # raw: subscribe 'image'; compressed: 'image/compressed'
+    frames:
+      odom: odom
+      base: base_link
+    publish_tf: true            # odom -> base_link, when tf2_ros is importable
+    path:
+      max_length: 1000          # poses kept in the published Path
+    depth:
+      resolution: network       # network: depth at network size; input: upsampled to the image
+    points:
+      publish: false            # depth/points (PointCloud2, optical frame) for Nav2 layers
+      decimation: 4
+    diagnostics:
+      period_s: 1.0
+    lost_quality: 0.3           # photometric residual above which tracking counts as lost
+    egomotion:
+      iterations: 4             # feedback-coupled passes
+      average_forward_inverse: true
+    scale:
+      mode: camera_height       # network | camera_height | fixed
+      camera_height_m: 1.65     # KITTI 1.65 m, RobotCar 1.52 m
+      fixed_scale: 1.0          # metres per network unit in fixed mode
+      filter_window: 9          # temporal median over this many frames
+      max_ground_angle_deg: 5.0
+      min_ground_pixels: 50
+    pft:
+      mode: 'off'               # off | per_frame | continual
+      epochs: 20
+      average_last: 5
+      learning_rate: 0.0002
+      prior_weight: 0.1
+    camera:
+      base_T_camera_xyz: [0.0, 0.0, 0.0]                                 # m, in base_link
+      base_T_camera_rpy: [-1.5707963267948966, 0.0, -1.5707963267948966]  # rad: REP-103 optical
+    input:
+      stride: 1                 # process every k-th frame
+      crop: false               # crop to the network's aspect ratio instead of squashing
