@@ -9,7 +9,7 @@
     device: auto                # auto | cpu | cuda | cuda:N
     queue:
       mode: latest              # latest: bounded, drops counted (robots); all: nothing dropped
-      size: 2                   # frames held in latest mode
+      size: 1                   # frames held in latest mode (1: latency <= 2x tracker time)
     image_transport: raw        # raw: subscribe 'image'; compressed: 'image/compressed'
     frames:
       odom: odom

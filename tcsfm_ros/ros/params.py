@@ -24,7 +24,7 @@ class NodeParameters:
     model_preset: str = ''          # for the authors' best_model.pt: 'authors_kitti'
     device: str = 'auto'            # auto | cpu | cuda | cuda:N
     queue_mode: str = 'latest'      # latest (robots) | all (bag replay: nothing dropped)
-    queue_size: int = 2
+    queue_size: int = 1             # latest mode: 1 bounds latency to 2x the tracker time
     image_transport: str = 'raw'    # raw | compressed
     odom_frame: str = 'odom'
     base_frame: str = 'base_link'

@@ -9,7 +9,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from builtin_interfaces.msg import Time  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402,I100 (after the importorskip)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
@@ -23,6 +23,7 @@ from tcsfm_ros.core.checkpoint import build_networks  # noqa: E402
 from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
 from tcsfm_ros.core.geometry import se3  # noqa: E402
 from tcsfm_ros.core.geometry.camera import Intrinsics  # noqa: E402
+from tcsfm_ros.core.tracker import Tracker  # noqa: E402
 from tcsfm_ros.data.street import StreetScene  # noqa: E402
 from tcsfm_ros.ros.vo_node import StartupError, VoNode  # noqa: E402
 
@@ -194,3 +195,136 @@ def test_invalid_parameter_is_refused_at_startup_naming_it():
                                                                    value='sometimes')])
     finally:
         rclpy.shutdown(context=context)
+
+
+class _Slow(torch.nn.Module):
+    """Wrap a network so that every call takes at least ``seconds`` (a slow tracker)."""
+
+    def __init__(self, network, seconds):
+        super().__init__()
+        self.network, self.seconds = network, seconds
+
+    def forward(self, x):
+        time.sleep(self.seconds)
+        return self.network(x)
+
+
+def test_latest_mode_stays_bounded_and_counts_drops():
+    torch.manual_seed(0)
+    depth, egomotion = build_networks(MODEL)
+    networks = (_Slow(depth, 0.1), egomotion)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    namespace = '/t' + uuid.uuid4().hex[:8]
+    node = VoNode(networks=networks, model_config=Config(model=MODEL), context=context,
+                  namespace=namespace,
+                  parameter_overrides=[Parameter('queue.mode', value='latest')])
+    io = rclpy.create_node('harness', context=context, namespace=namespace)
+    arrivals = []
+    io.create_subscription(Odometry, 'odom', lambda m: arrivals.append((time.time(), m)), 50)
+    diagnostics = []
+    io.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    image_pub = io.create_publisher(Image, 'image', 50)
+    info_pub = io.create_publisher(CameraInfo, 'camera_info', 50)
+    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    executor.add_node(node)
+    executor.add_node(io)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        frames = _frames(40)
+        # The bare tracker time on this machine, with the same slow networks.
+        probe = Tracker(Config(model=MODEL), networks, 'cpu')
+        durations = []
+        for index in range(4):
+            start = time.perf_counter()
+            probe.track(index + 1, frames[index], INTRINSICS)
+            durations.append(time.perf_counter() - start)
+        tracker_s = float(np.median(durations[1:]))
+
+        def send(image):
+            msg = _image_msg(image, time.time_ns())
+            info_pub.publish(_info_msg(msg.header.stamp))
+            image_pub.publish(msg)
+
+        for image in frames[:3]:  # warm up the node's tracker at a pace it keeps up with
+            send(image)
+            time.sleep(3 * tracker_s + 0.2)
+        warm = len(arrivals)
+        sent = 0
+        for image in frames * 2:  # 80 frames at 50 Hz: far faster than the tracker
+            send(image)
+            sent += 1
+            time.sleep(0.02)
+        time.sleep(1.5)
+        assert len(node._queue) <= 1
+        burst = arrivals[warm:]
+        assert 0 < len(burst) < sent
+        latencies = sorted(t - _stamp_ns(m) * 1e-9 for t, m in burst)
+        p99 = latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))]
+        assert p99 <= 2 * tracker_s + 0.05, \
+            f'p99 {p99:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
+        assert diagnostics
+        values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
+        assert int(values['dropped']) > 0
+        assert int(values['dropped']) + int(values['processed']) + len(node._queue) \
+            >= int(values['received']) - 1
+        assert diagnostics[-1].status[0].level != 0 or values['dropped'] == '0'
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        io.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize('encoding', ['mono8', 'bgr8'])
+def test_realistic_distorted_camera_end_to_end(encoding):
+    harness = Harness({'queue.mode': 'all'})
+    try:
+        width, height = 640, 480
+        k = [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0]
+        info = CameraInfo()
+        info.header.frame_id = 'camera_optical_frame'
+        info.width, info.height = width, height
+        info.distortion_model = 'plumb_bob'
+        info.d = [-0.28, 0.07, 0.0002, -0.0001, 0.0]
+        info.k = k
+        info.p = [480.0, 0.0, 319.5, 0.0, 0.0, 480.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+        harness.info_pub.publish(info)
+        time.sleep(0.5)
+        generator = np.random.default_rng(0)
+        base = (generator.random((height // 8, width // 8, 3)) * 255).astype(np.uint8)
+        count = 10
+        for index in range(count):
+            rgb = np.roll(np.kron(base, np.ones((8, 8, 1), np.uint8)), index, axis=1)
+            msg = Image()
+            stamp_ns = 1_000_000_000 + index * 33_333_333  # 30 Hz
+            msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000,
+                                    nanosec=stamp_ns % 1_000_000_000)
+            msg.header.frame_id = 'camera_optical_frame'
+            msg.height, msg.width = height, width
+            if encoding == 'mono8':
+                data = rgb[..., 1].copy()
+                msg.step = width + 16  # padded rows
+                padded = np.zeros((height, width + 16), np.uint8)
+                padded[:, :width] = data
+                msg.data = padded.tobytes()
+            else:
+                msg.step = 3 * width
+                msg.data = rgb[..., ::-1].tobytes()
+            msg.encoding = encoding
+            info.header.stamp = msg.header.stamp
+            harness.info_pub.publish(info)
+            harness.image_pub.publish(msg)
+        harness.wait_for(count, timeout_s=60)
+        assert len(harness.odometry) == count
+        last = harness.depth[-1]
+        assert (last.height, last.width) == (HEIGHT, WIDTH)
+        for msg in harness.odometry:
+            assert np.isfinite([msg.pose.pose.position.x, msg.pose.pose.position.y,
+                                msg.pose.pose.position.z]).all()
+    finally:
+        harness.close()
