@@ -328,3 +328,66 @@ def test_realistic_distorted_camera_end_to_end(encoding):
                                 msg.pose.pose.position.z]).all()
     finally:
         harness.close()
+
+
+@pytest.mark.parametrize('parameterisation', ['se3_exp', 'euler_additive'])
+def test_oracle_through_the_node_reproduces_the_trajectory(parameterisation):
+    """Exact depth and motion in, over DDS: the published base_link follows the truth."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
+    import oracle
+    from tcsfm_ros.core.config import Parameterisation, ScaleConfig
+
+    images, depths, poses = oracle.render_sequence(8)
+    kind = Parameterisation(parameterisation)
+    model = ModelConfig(image_height=oracle.HEIGHT, image_width=oracle.WIDTH,
+                        min_depth=oracle.MIN_DEPTH, max_depth=oracle.MAX_DEPTH,
+                        parameterisation=kind)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    namespace = '/t' + uuid.uuid4().hex[:8]
+    node = VoNode(networks=oracle.oracle_networks(images, depths, poses, kind),
+                  model_config=Config(model=model, scale=ScaleConfig(mode='network')),
+                  context=context, namespace=namespace,
+                  parameter_overrides=[Parameter('queue.mode', value='all')])
+    io = rclpy.create_node('harness', context=context, namespace=namespace)
+    received = []
+    io.create_subscription(Odometry, 'odom', received.append, RELIABLE)
+    image_pub = io.create_publisher(Image, 'image', RELIABLE)
+    info_pub = io.create_publisher(CameraInfo, 'camera_info', RELIABLE)
+    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    executor.add_node(node)
+    executor.add_node(io)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        info_pub.publish(_info_msg(Time()))
+        time.sleep(0.5)
+        for index, image in enumerate(images):
+            msg = _image_msg(image, 1_000_000_000 + index * 100_000_000)
+            info_pub.publish(_info_msg(msg.header.stamp))
+            image_pub.publish(msg)
+        deadline = time.monotonic() + 60
+        while len(received) < len(images) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(received) == len(images)
+        base_T_camera = node.tracker.base_T_camera
+        errors = []
+        for msg, world_T_camera in zip(received, poses):
+            expected = base_T_camera @ world_T_camera.numpy() @ np.linalg.inv(base_T_camera)
+            p = msg.pose.pose.position
+            errors.append(np.linalg.norm(np.array([p.x, p.y, p.z]) - expected[:3, 3]))
+        ate = float(np.sqrt(np.mean(np.square(errors))))
+        assert ate < 1e-4, f'ATE {ate} m'  # no alignment of any kind
+        final = received[-1].pose.pose.position
+        assert final.x > 6.5, 'base_link must move along +x when the camera drives forward'
+        # (camera-height scale on the same oracle: test/core/test_tracker.py, 1 +- 0.02)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        io.destroy_node()
+        rclpy.shutdown(context=context)
