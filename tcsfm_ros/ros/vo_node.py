@@ -10,6 +10,7 @@ The image callback only converts and enqueues; a worker thread runs
 from collections import deque
 import glob
 import os
+import signal
 import sys
 import threading
 import time
@@ -23,6 +24,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 import torch
@@ -96,10 +98,6 @@ class VoNode(Node):
             raise StartupError(str(error)) from None
         self.device = select_device(self.params.device)
         self.tracker = Tracker(self.config, networks, self.device)
-        self.get_logger().info(f'tracking on {self.device} '
-                               f'({self.config.egomotion.iterations} egomotion passes, '
-                               f'pft {self.config.pft.mode.value}, scale '
-                               f'{self.config.scale.mode.value}, queue {self.params.queue_mode})')
 
         if self.params.queue_mode == 'all':
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
@@ -142,6 +140,10 @@ class VoNode(Node):
         self._worker.start()
         self._diag_window = (time.monotonic(), 0, 0)
         self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
+        self.get_logger().info(f'tracking on {self.device} '
+                               f'({self.config.egomotion.iterations} egomotion passes, '
+                               f'pft {self.config.pft.mode.value}, scale '
+                               f'{self.config.scale.mode.value}, queue {self.params.queue_mode})')
 
     # -- start-up -----------------------------------------------------------------------
     def _load_model(self):
@@ -354,8 +356,16 @@ class VoNode(Node):
 
 
 def main(args=None):
-    """Run the node until SIGINT/SIGTERM (``ros2 run tcsfm_ros vo_node``)."""
-    rclpy.init(args=args)
+    """Run the node until SIGINT/SIGTERM (``ros2 run tcsfm_ros vo_node``).
+
+    Both signals only set a flag (rclpy's own handler would chain to SIGTERM's default action
+    and kill the process); the spin loop sees it within 0.1 s, the worker finishes or abandons
+    the frame in hand, the node is destroyed and the process exits with 0.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
     try:
         node = VoNode()
     except StartupError as error:
@@ -365,10 +375,12 @@ def main(args=None):
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

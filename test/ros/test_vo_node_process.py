@@ -1,0 +1,92 @@
+"""vo_node as robots run it: a process with a parameters file, -p overrides and signals."""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402,I100
+from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
+
+MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=16,
+                    egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+VO_NODE = str(Path(sys.executable).with_name('vo_node'))
+
+
+@pytest.fixture(scope='module')
+def checkpoint(tmp_path_factory):
+    path = tmp_path_factory.mktemp('model') / 'tiny.pt'
+    save_checkpoint(path, Config(model=MODEL), *build_networks(MODEL),
+                    metadata={'what': 'random weights for process tests'})
+    return str(path)
+
+
+def _start(*arguments):
+    return subprocess.Popen([VO_NODE, '--ros-args', *arguments], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+
+
+def _wait_for_line(process, needle, timeout_s=60):
+    deadline = time.monotonic() + timeout_s
+    lines = []
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line:
+            if process.poll() is not None:
+                break
+            continue
+        lines.append(line)
+        if needle in line:
+            return line, lines
+    raise AssertionError(f'{needle!r} not printed; output: {"".join(lines)}')
+
+
+def test_params_file_and_overrides_reach_the_core_config(checkpoint, tmp_path):
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    egomotion:\n      iterations: 2\n'
+                      '    scale:\n      mode: fixed\n')
+    process = _start('--params-file', str(params), '-p', f'model_path:={checkpoint}',
+                     '-p', 'pft.mode:=per_frame', '-p', 'queue.mode:=all')
+    try:
+        line, _ = _wait_for_line(process, 'tracking on')
+        assert '2 egomotion passes' in line and 'pft per_frame' in line
+        assert 'scale fixed' in line and 'queue all' in line
+        started = time.monotonic()
+        process.send_signal(signal.SIGTERM)
+        output, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, output
+        assert time.monotonic() - started < 20
+    finally:
+        if process.poll() is None:
+            process.kill()
+
+
+@pytest.mark.parametrize('argument,name', [('egomotion.iterations:=0', 'egomotion.iterations'),
+                                           ('scale.mode:=guess', 'scale.mode'),
+                                           ('model_path:=/nonexistent/model.pt', 'model.pt')])
+def test_invalid_values_stop_the_node_naming_the_parameter(checkpoint, argument, name):
+    arguments = ['-p', argument]
+    if not argument.startswith('model_path'):
+        arguments += ['-p', f'model_path:={checkpoint}']
+    process = subprocess.run([VO_NODE, '--ros-args', *arguments], capture_output=True,
+                             text=True, timeout=60)
+    assert process.returncode == 1
+    assert name in process.stderr, process.stderr
+
+
+def test_sigint_mid_stream_shuts_down_cleanly(checkpoint):
+    process = _start('-p', f'model_path:={checkpoint}')
+    try:
+        _wait_for_line(process, 'tracking on')
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, output
+    finally:
+        if process.poll() is None:
+            process.kill()
