@@ -55,6 +55,11 @@ setup(
             'flake8-docstrings',
             'flake8-import-order',
             'flake8-quotes',
+            # A real colcon build of the package in a test workspace (test/test_colcon.py).
+            'colcon-core',
+            'colcon-python-setup-py',
+            'colcon-ros',
+            'ros-ament-package',
         ],
     },
     zip_safe=True,
