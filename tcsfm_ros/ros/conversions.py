@@ -11,6 +11,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.images import decode_compressed, decode_raw
+from tcsfm_ros.data.undistort import Undistorter
 
 # Covariance of a well-tracked frame (m^2 and rad^2 per frame) and its growth with the residual.
 BASE_POSITION_VARIANCE = 1e-4
@@ -33,54 +34,9 @@ def image_to_array(msg) -> np.ndarray:
     return image
 
 
-class CameraModel:
-    """What a CameraInfo says: intrinsics and, for distorted cameras, an undistortion map.
-
-    With zero distortion the intrinsics are K (P when K is zero). Distorted images are
-    undistorted to the camera matrix of P (its left 3x3; K when P is zero), as image_proc's
-    rectification would; the intrinsics are then those of the undistorted image.
-    """
-
-    def __init__(self, msg: CameraInfo):
-        """Read ``msg``; raise ``ValueError`` for an unusable K/P or distortion model."""
-        width, height = int(msg.width), int(msg.height)
-        if width <= 0 or height <= 0:
-            raise ValueError(f'camera_info has zero size ({width}x{height})')
-        k = [float(v) for v in msg.k]
-        p = [float(v) for v in msg.p]
-        distortion = np.asarray(msg.d, dtype=np.float64)
-        self.distorted = bool(distortion.size) and bool(np.any(distortion != 0.0))
-        # An undistorted camera is K (P when K is zero); a distorted one is undistorted to
-        # P's 3x3 (K when P is zero), as image_proc rectifies.
-        if self.distorted and any(p):
-            self.intrinsics = Intrinsics.from_camera_info(p[0:3] + p[4:7] + p[8:11], None,
-                                                          width, height)
-        else:
-            self.intrinsics = Intrinsics.from_camera_info(k, p, width, height)
-        self.size = (width, height)
-        self._maps = None
-        if self.distorted:
-            model = msg.distortion_model
-            if model not in ('plumb_bob', 'rational_polynomial', 'equidistant'):
-                raise ValueError(f'camera_info distortion model {model!r} is not supported '
-                                 '(plumb_bob, rational_polynomial, equidistant)')
-            source = Intrinsics.from_camera_info(k, p, width, height).matrix().double().numpy()
-            target = self.intrinsics.matrix().double().numpy()
-            if model == 'equidistant':
-                self._maps = cv2.fisheye.initUndistortRectifyMap(
-                    source, distortion[:4], np.eye(3), target, self.size, cv2.CV_32FC1)
-            else:
-                self._maps = cv2.initUndistortRectifyMap(source, distortion, None, target,
-                                                         self.size, cv2.CV_32FC1)
-
-    def undistort(self, image: np.ndarray) -> np.ndarray:
-        """Return ``image`` undistorted to :attr:`intrinsics` (unchanged when D is zero)."""
-        if self._maps is None:
-            return image
-        if image.shape[1] != self.size[0] or image.shape[0] != self.size[1]:
-            raise ValueError(f'image is {image.shape[1]}x{image.shape[0]} but camera_info is '
-                             f'{self.size[0]}x{self.size[1]}')
-        return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+def camera_model(msg: CameraInfo) -> Undistorter:
+    """Return the :class:`Undistorter` of a CameraInfo (``ValueError`` if it is unusable)."""
+    return Undistorter(msg.k, msg.p, msg.d, msg.distortion_model, msg.width, msg.height)
 
 
 def rotation_to_quaternion(rotation: np.ndarray) -> Tuple[float, float, float, float]:

@@ -166,7 +166,7 @@ class VoNode(Node):
         if key == self._camera_info_key:  # unchanged: keep the cached model (and its maps)
             return
         try:
-            self._camera_model = conversions.CameraModel(msg)
+            self._camera_model = conversions.camera_model(msg)
             self._camera_info_key = key
         except ValueError as error:
             self._counters.last_problem = f'camera_info rejected: {error}'
