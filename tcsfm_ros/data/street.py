@@ -3,12 +3,13 @@
 This is the fixture for exact tests and the overfit demo: every pixel's depth and every
 camera pose are known exactly. Frames: the world frame is the first camera's optical frame
 (x right, y down, z forward); the road is the plane ``y = camera_height_m``, the facades are
-``x = -/+ half_width_m`` and the backdrop is ``z = backdrop_m`` (the depth cap). Textures are
-seeded sums of sinusoids on each surface's own coordinates (metres), so they move with the
-surfaces and are the same from every viewpoint. Each sinusoid is analytically prefiltered with
-a Gaussian as wide as the pixel's footprint on the surface (``exp(-2 pi^2 sigma^2 / lambda^2)``),
-so detail a pixel cannot resolve fades out instead of aliasing: that keeps the rendering
-consistent between viewpoints, which exact view-synthesis tests need.
+``x = -/+ half_width_m`` and the backdrop is ``z = backdrop_m`` (the depth cap); they are
+triangles cast by :mod:`tcsfm_ros.data.raycast`, the ray caster of every rendered scene.
+Textures are seeded value noise on each surface's own coordinates (metres), so they move with
+the surfaces and are the same from every viewpoint. Each octave is analytically prefiltered
+with a Gaussian as wide as the pixel's footprint on the surface (``exp(-2 pi^2 sigma^2 /
+cell^2)``), so detail a pixel cannot resolve fades out instead of aliasing: that keeps the
+rendering consistent between viewpoints, which exact view-synthesis tests need.
 """
 
 from dataclasses import dataclass
@@ -17,7 +18,10 @@ from typing import Tuple
 
 import torch
 
-from tcsfm_ros.core.geometry.camera import backproject, Intrinsics
+from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.data.raycast import cast, quad
+
+_FAR = 1e4  # m: how far the ground and facades reach behind and above the camera
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,24 @@ class StreetScene:
             out += (amplitude * attenuation * noise)[None, :] * tint[octave][:, None]
         return out.clamp(0.0, 1.0)
 
+    def triangles(self) -> torch.Tensor:
+        """Return the scene's surfaces as triangles ``[8,3,3]`` in the world frame (m).
+
+        Two per surface, in the order ground, left facade, right facade, backdrop (surface
+        ``i`` is triangles ``2i, 2i+1``). The ground and the facades reach ``_FAR`` behind and
+        above the camera, which is as good as the unbounded planes for any camera in the street.
+        """
+        h, w, b = self.camera_height_m, self.half_width_m, self.backdrop_m
+
+        def vector(x, y, z):
+            return torch.tensor([x, y, z], dtype=torch.float64)
+
+        return torch.cat([
+            quad(vector(-w, h, -_FAR), vector(2 * w, 0, 0), vector(0, 0, b + _FAR)),
+            quad(vector(-w, -_FAR, -_FAR), vector(0, h + _FAR, 0), vector(0, 0, b + _FAR)),
+            quad(vector(w, -_FAR, -_FAR), vector(0, h + _FAR, 0), vector(0, 0, b + _FAR)),
+            quad(vector(-w, -_FAR, b), vector(2 * w, 0, 0), vector(0, h + _FAR, 0))])
+
     def render(self, intrinsics: Intrinsics,
                world_T_camera: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Render the view of a camera at ``world_T_camera`` ``[4,4]`` (m).
@@ -64,23 +86,13 @@ class StreetScene:
 
         """
         world_T_camera = world_T_camera.to(torch.float64)
-        k = intrinsics.batch_matrix(1, torch.float64)
-        ones = torch.ones(1, 1, intrinsics.height, intrinsics.width, dtype=torch.float64)
-        rays_camera = backproject(ones, k)[0]  # [3,N], z = 1: ray parameter = camera depth
         rotation, origin = world_T_camera[:3, :3], world_T_camera[:3, 3]
-        rays = rotation @ rays_camera
-        inf = torch.full_like(rays[0], float('inf'))
-        # (axis, plane offset) of the ground, left facade, right facade and backdrop.
-        planes = [(1, self.camera_height_m), (0, -self.half_width_m), (0, self.half_width_m),
-                  (2, self.backdrop_m)]
-        hits = []
-        for axis, offset in planes:
-            direction = rays[axis]
-            safe = torch.where(direction.abs() > 1e-12, direction, torch.ones_like(direction))
-            t = (offset - origin[axis]) / safe
-            hits.append(torch.where((direction.abs() > 1e-12) & (t > 1e-6), t, inf))
-        hits = torch.stack(hits)
-        depth, surface = hits.min(dim=0)
+        triangles = (self.triangles() - origin) @ rotation  # camera frame: R^T (p - o)
+        hits = cast(triangles, intrinsics, near=1e-6)
+        missed = hits.triangle < 0
+        surface = torch.where(missed, 3, hits.triangle // 2)
+        depth = torch.where(missed, self.backdrop_m, hits.depth)
+        rays = rotation @ hits.rays
         points = origin[:, None] + depth[None] * rays
         image = torch.zeros(3, depth.numel(), dtype=torch.float64)
         # Pixel footprint on the surface: distance / focal length, stretched by the incidence.
