@@ -1,1 +1,1 @@
-"""Datasets, rosbag reading and writing, converters and augmentation (not implemented yet)."""
+"""Datasets, the synthetic world, rosbag reading and writing, conversion, undistortion."""

@@ -1,1 +1,1 @@
-"""ROS 2 node, message conversions and parameters; the only rclpy code (not implemented yet)."""
+"""ROS 2 node, message conversions and parameters: the only code that imports rclpy."""
