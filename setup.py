@@ -55,6 +55,8 @@ setup(
             'flake8-docstrings',
             'flake8-import-order',
             'flake8-quotes',
+            # Test-only: ATE/RPE are checked against evo on the same trajectories.
+            'evo==1.38.1',
             # A real colcon build of the package in a test workspace (test/test_colcon.py).
             'colcon-core',
             'colcon-python-setup-py',

@@ -1,0 +1,194 @@
+"""Eigen-split monocular depth metrics (as monodepth / monodepth2 compute them).
+
+Per image: valid pixels are those with ``min_depth < gt < max_depth`` (1e-3 and 80 m) inside
+the Garg crop; the prediction is median-scaled (``median(gt) / median(pred)`` over those
+pixels) when it is only known up to scale, clipped to ``[min_depth, max_depth]``, and then
+
+* Abs Rel ``mean(|gt - pred| / gt)``, Sq Rel ``mean((gt - pred)^2 / gt)``,
+* RMSE ``sqrt(mean((gt - pred)^2))``, RMSE log ``sqrt(mean((log gt - log pred)^2))``,
+* ``delta < 1.25^k`` (k = 1, 2, 3): fraction with ``max(gt / pred, pred / gt) < 1.25^k``.
+
+Dataset figures are the means of the per-image figures.
+"""
+
+from dataclasses import dataclass, field
+from typing import Dict, Iterable, Optional, Tuple
+
+import numpy as np
+
+#: Names of the metrics, in the order monodepth2 prints them.
+METRIC_NAMES = ('abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2', 'a3')
+#: Garg et al. crop as fractions of the image: (top, bottom, left, right).
+GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
+#: Default depth cap for KITTI (m).
+MIN_DEPTH = 1e-3
+MAX_DEPTH = 80.0
+
+
+def garg_crop_mask(height: int, width: int) -> np.ndarray:
+    """Return the boolean Garg crop mask for an image of ``height`` x ``width``.
+
+    Rows ``int(0.40810811 h) .. int(0.99189189 h)`` and columns
+    ``int(0.03594771 w) .. int(0.96405229 w)`` (end-exclusive), as monodepth2 truncates them.
+    """
+    top, bottom, left, right = (np.array(GARG_CROP) * [height, height, width, width]).astype(
+        np.int32)
+    mask = np.zeros((height, width), dtype=bool)
+    mask[top:bottom, left:right] = True
+    return mask
+
+
+def compute_depth_errors(gt, pred) -> Dict[str, float]:
+    """Compute the seven Eigen metrics between matching 1-D arrays of positive depths."""
+    gt = np.asarray(gt, dtype=np.float64).reshape(-1)
+    pred = np.asarray(pred, dtype=np.float64).reshape(-1)
+    if gt.shape != pred.shape:
+        raise ValueError(f'gt and pred differ in size: {gt.shape} vs {pred.shape}')
+    if gt.size == 0:
+        raise ValueError('no valid pixels to evaluate')
+    if np.any(gt <= 0) or np.any(pred <= 0):
+        raise ValueError('depths must be positive')
+    thresh = np.maximum(gt / pred, pred / gt)
+    diff = gt - pred
+    log_diff = np.log(gt) - np.log(pred)
+    return {
+        'abs_rel': float(np.mean(np.abs(diff) / gt)),
+        'sq_rel': float(np.mean(diff ** 2 / gt)),
+        'rmse': float(np.sqrt(np.mean(diff ** 2))),
+        'rmse_log': float(np.sqrt(np.mean(log_diff ** 2))),
+        'a1': float(np.mean(thresh < 1.25)),
+        'a2': float(np.mean(thresh < 1.25 ** 2)),
+        'a3': float(np.mean(thresh < 1.25 ** 3)),
+    }
+
+
+def valid_mask(gt_depth, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH,
+               crop: Optional[str] = 'garg') -> np.ndarray:
+    """Return the evaluation mask of a ``(H, W)`` GT depth map (0 = no measurement).
+
+    Args:
+        gt_depth: GT depth in metres.
+        min_depth: pixels need ``gt > min_depth``.
+        max_depth: pixels need ``gt < max_depth``.
+        crop: ``'garg'`` (the Eigen-split crop) or ``None``.
+    """
+    gt_depth = np.asarray(gt_depth)
+    if gt_depth.ndim != 2:
+        raise ValueError(f'GT depth must be (H, W), got {gt_depth.shape}')
+    mask = (gt_depth > min_depth) & (gt_depth < max_depth)
+    if crop == 'garg':
+        mask &= garg_crop_mask(*gt_depth.shape)
+    elif crop is not None:
+        raise ValueError(f"unknown crop {crop!r}: 'garg' or None")
+    return mask
+
+
+def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
+                   max_depth: float = MAX_DEPTH, crop: Optional[str] = 'garg',
+                   median_scaling: bool = True) -> Tuple[Dict[str, float], float]:
+    """Evaluate one predicted depth map against its GT depth map.
+
+    Args:
+        gt_depth: ``(H, W)`` GT depth in metres, 0 (or anything outside the range) = invalid.
+        pred_depth: ``(H, W)`` predicted depth, already resized to the GT's size.
+        min_depth: lower GT bound and lower clip of the prediction.
+        max_depth: upper GT bound and upper clip of the prediction.
+        crop: ``'garg'`` or ``None``.
+        median_scaling: multiply the prediction by ``median(gt) / median(pred)`` over the valid
+            pixels first (monocular methods); the ratio is returned.
+
+    Returns:
+        ``(metrics, ratio)``: the :data:`METRIC_NAMES` metrics and the scale applied (1 when
+        ``median_scaling`` is off).
+    """
+    gt_depth = np.asarray(gt_depth, dtype=np.float64)
+    pred_depth = np.asarray(pred_depth, dtype=np.float64)
+    if gt_depth.shape != pred_depth.shape:
+        raise ValueError(f'prediction {pred_depth.shape} must match GT {gt_depth.shape}; '
+                         'resize it first')
+    mask = valid_mask(gt_depth, min_depth, max_depth, crop)
+    gt = gt_depth[mask]
+    pred = pred_depth[mask]
+    if gt.size == 0:
+        raise ValueError('no valid GT pixels in this image')
+    ratio = 1.0
+    if median_scaling:
+        med_pred = float(np.median(pred))
+        if not med_pred > 0:
+            raise ValueError('median of the prediction over valid pixels is not positive')
+        ratio = float(np.median(gt)) / med_pred
+        pred = pred * ratio
+    pred = np.clip(pred, min_depth, max_depth)
+    return compute_depth_errors(gt, pred), ratio
+
+
+@dataclass(frozen=True)
+class DepthEvalResult:
+    """Dataset-level depth metrics.
+
+    Attributes:
+        metrics: mean over images of each of :data:`METRIC_NAMES`.
+        per_image: ``{name: (num_images,) array}``.
+        ratios: the per-image median-scaling ratios (all 1 without scaling).
+    """
+
+    metrics: Dict[str, float]
+    per_image: Dict[str, np.ndarray] = field(repr=False)
+    ratios: np.ndarray = field(repr=False)
+
+    def scale_stats(self) -> Dict[str, float]:
+        """Return monodepth2's ratio summary: median and std of ``ratios / median``."""
+        med = float(np.median(self.ratios))
+        return {'median': med, 'std': float(np.std(self.ratios / med)),
+                'mean': float(np.mean(self.ratios)), 'min': float(np.min(self.ratios)),
+                'max': float(np.max(self.ratios))}
+
+
+def evaluate_depth_dataset(pairs: Iterable[Tuple[np.ndarray, np.ndarray]],
+                           **kwargs) -> DepthEvalResult:
+    """Evaluate ``(gt_depth, pred_depth)`` pairs and average the per-image metrics.
+
+    Keyword arguments go to :func:`evaluate_depth`.
+    """
+    rows = []
+    ratios = []
+    for gt_depth, pred_depth in pairs:
+        metrics, ratio = evaluate_depth(gt_depth, pred_depth, **kwargs)
+        rows.append([metrics[name] for name in METRIC_NAMES])
+        ratios.append(ratio)
+    if not rows:
+        raise ValueError('no images to evaluate')
+    table = np.asarray(rows)
+    per_image = {name: table[:, k] for k, name in enumerate(METRIC_NAMES)}
+    return DepthEvalResult({name: float(np.mean(v)) for name, v in per_image.items()},
+                           per_image, np.asarray(ratios))
+
+
+def post_process_disparity(disp, disp_of_flipped) -> np.ndarray:
+    """Blend a disparity with the prediction for the mirrored image (monodepth's flip trick).
+
+    ``disp_of_flipped`` is the network's output for the horizontally flipped input, still in
+    the flipped frame; it is flipped back here. The result takes the flipped-back prediction
+    near the left border (first 5 % of columns, ramping over the next 5 %), the original
+    prediction near the right border, and their average elsewhere (monodepth2's
+    ``batch_post_process_disparity``).
+
+    Args:
+        disp: ``(H, W)`` or ``(B, H, W)`` disparity of the original image.
+        disp_of_flipped: disparity predicted for the flipped image, same shape.
+
+    Returns:
+        The blended disparity, same shape.
+    """
+    disp = np.asarray(disp, dtype=np.float64)
+    other = np.asarray(disp_of_flipped, dtype=np.float64)
+    if disp.shape != other.shape or disp.ndim not in (2, 3):
+        raise ValueError(f'need two (H, W) or (B, H, W) arrays of one shape: '
+                         f'{disp.shape} vs {other.shape}')
+    other = other[..., ::-1]
+    h, w = disp.shape[-2:]
+    ramp, _ = np.meshgrid(np.linspace(0, 1, w), np.linspace(0, 1, h))
+    l_mask = 1.0 - np.clip(20.0 * (ramp - 0.05), 0.0, 1.0)
+    r_mask = l_mask[:, ::-1]
+    mean = 0.5 * (disp + other)
+    return r_mask * disp + l_mask * other + (1.0 - l_mask - r_mask) * mean
