@@ -28,6 +28,7 @@
     egomotion:
       iterations: 4             # feedback-coupled passes
       average_forward_inverse: true
+      window: causal            # causal | centred (the paper's; output one frame late)
     scale:
       mode: camera_height       # network | camera_height | fixed
       camera_height_m: 1.65     # KITTI 1.65 m, RobotCar 1.52 m

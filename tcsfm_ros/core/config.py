@@ -126,16 +126,22 @@ class EgomotionConfig:
     Attributes:
         iterations: pose-network passes (4 on KITTI; pass i > 1 sees the re-synthesised source).
         average_forward_inverse: combine the forward and the negated inverse estimate.
+        window: ``causal`` (the source precedes the target; the default) or ``centred``
+            (target between its neighbours, as the paper; output one frame late).
 
     """
 
     iterations: int = 4
     average_forward_inverse: bool = True
+    window: str = 'causal'
 
     def __post_init__(self):
         """Validate every field."""
         _require(isinstance(self.iterations, int) and 1 <= self.iterations <= 32, 'egomotion',
                  'iterations', 'must be an integer in 1..32', self.iterations)
+        _require(self.window in ('causal', 'centred'), 'egomotion', 'window',
+                 "must be 'causal' (sources before the target) or 'centred' (the paper's; "
+                 'output one frame late)', self.window)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,9 @@ One implementation serves the ROS node, bag replay, evaluation and benchmarks. P
 4. scale (network unit, camera height with a temporal median, or fixed) and integration:
    ``odom_T_base`` per REP-105 (the odometry frame is the base frame at the first frame).
 
-The window is causal (the source precedes the target): a robot cannot wait for the next frame.
+The window is causal by default (the source precedes the target): a robot cannot wait for the
+next frame. ``egomotion.window: centred`` is the paper's window: a frame is finished when the
+next one arrives, so PFT sees both neighbours, and output is one frame late.
 """
 
 from collections import deque
@@ -83,11 +85,14 @@ class Estimate:
 
 @dataclass
 class _Frame:
-    image: torch.Tensor   # [1,3,h,w] in [0,1]
-    sigma: torch.Tensor   # [1,1,h,w] sigmoid disparity
-    depth: torch.Tensor   # [1,1,h,w] network units
-    k: torch.Tensor       # [1,3,3]
+    image: torch.Tensor            # [1,3,h,w] in [0,1]
+    sigma: torch.Tensor            # [1,1,h,w] sigmoid disparity (refined once estimated)
+    depth: Optional[torch.Tensor]  # [1,1,h,w] network units, set once estimated
+    k: torch.Tensor                # [1,3,3]
     stamp_ns: int
+    intrinsics: Intrinsics
+    was_mono: bool
+    timings: Dict[str, float]
 
 
 class Tracker:
@@ -109,6 +114,7 @@ class Tracker:
             base_R_camera, torch.tensor(camera.base_T_camera_xyz, dtype=torch.float64)).numpy()
         # Up (base +z) seen from the camera: the expected ground normal.
         self._up = base_R_camera.T[:, 2].float().to(self.device)
+        self._centred = config.egomotion.window == 'centred'
         self._fine_tuner = None
         if config.pft.mode is not PFTMode.OFF:
             self._fine_tuner = DepthFineTuner(self.depth_network, self.egomotion_network,
@@ -119,6 +125,7 @@ class Tracker:
     def reset(self):
         """Forget the frame buffer, the scale history and the trajectory."""
         self._previous: Optional[_Frame] = None
+        self._pending: Optional[_Frame] = None
         self._odom_T_camera = self.base_T_camera.copy()
         self._scales = deque(maxlen=self.config.scale.filter_window)
         self._frames_seen = 0
@@ -175,7 +182,13 @@ class Tracker:
     @torch.no_grad()  # not inference_mode: PFT needs autograd on tensors made here
     def track(self, stamp_ns: int, image: np.ndarray,
               intrinsics: Intrinsics) -> Optional[Estimate]:
-        """Process one frame; return its :class:`Estimate`, or None if ``input.stride`` skips it.
+        """Process one frame and return the :class:`Estimate` that is ready, if any.
+
+        Causal window (default): the estimate of this frame. Centred window
+        (``egomotion.window: centred``, the paper's): the estimate of the *previous* frame,
+        whose PFT window then has this frame as its second source; output is one frame late,
+        and :meth:`finish` returns the last one. None when ``input.stride`` skips the frame
+        or (centred) nothing is ready yet.
 
         Args:
             stamp_ns: capture time (ns); must increase.
@@ -183,40 +196,60 @@ class Tracker:
             intrinsics: of ``image`` (undistorted pinhole).
 
         """
-        if self._previous is not None and stamp_ns <= self._previous.stamp_ns:
+        latest = self._pending or self._previous
+        if latest is not None and stamp_ns <= latest.stamp_ns:
             raise TrackerError(f'stamp {stamp_ns} ns does not increase (previous '
-                               f'{self._previous.stamp_ns} ns): call reset() on a jump back')
+                               f'{latest.stamp_ns} ns): call reset() on a jump back')
         self._frames_seen += 1
         if (self._frames_seen - 1) % self.config.input.stride:
             return None
+        frame = self._ingest(stamp_ns, image, intrinsics)
+        if not self._centred:
+            return self._estimate(frame, [])
+        pending, self._pending = self._pending, frame
+        return None if pending is None else self._estimate(pending, [frame.image])
+
+    @torch.no_grad()
+    def finish(self) -> Optional[Estimate]:
+        """Return the estimate still held back by the centred window (None if there is none)."""
+        pending, self._pending = self._pending, None
+        return None if pending is None else self._estimate(pending, [])
+
+    def _ingest(self, stamp_ns, image, intrinsics) -> '_Frame':
         timings = {}
         start = time.perf_counter()
         tensor, net_intrinsics, was_mono = self._preprocess(image, intrinsics)
         k = net_intrinsics.batch_matrix(1, device=self.device)
         timings['preprocess'] = 1e3 * (time.perf_counter() - start)
-
         start = time.perf_counter()
-        model = self.config.model
         sigma = self.depth_network(tensor)
         timings['depth'] = 1e3 * (time.perf_counter() - start)
-        if self._fine_tuner is not None and self._previous is not None:
+        return _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
+
+    def _estimate(self, frame: '_Frame', later_sources) -> Estimate:
+        """Finish ``frame``: PFT on its window, scale, egomotion from the previous frame."""
+        model, timings, previous = self.config.model, frame.timings, self._previous
+        sigma = frame.sigma
+        sources = ([previous.image] if previous is not None else []) + list(later_sources)
+        if self._fine_tuner is not None and sources:
             start = time.perf_counter()
-            sigma = self._fine_tuner.refine(tensor, [self._previous.image], k)
+            sigma = self._fine_tuner.refine(frame.image, sources, frame.k)
             timings['pft'] = 1e3 * (time.perf_counter() - start)
         _, depth = disparity_to_depth(sigma, model.min_depth, model.max_depth)
+        frame.sigma, frame.depth = sigma, depth
 
         start = time.perf_counter()
-        scale, scale_source = self._scale(depth, k)
+        scale, scale_source = self._scale(depth, frame.k)
         timings['scale'] = 1e3 * (time.perf_counter() - start)
 
         previous_T_camera = np.eye(4)
         quality = float('nan')
-        if self._previous is not None:
+        if previous is not None:
             start = time.perf_counter()
             forward, inverse = forward_inverse_egomotion(
-                self.egomotion_network, tensor, self._previous.image, depth,
-                self._previous.depth, k, self.config.egomotion.iterations,
-                model.parameterisation, self._convention, final_warp=True)
+                self.egomotion_network, frame.image, previous.image, depth, previous.depth,
+                frame.k, self.config.egomotion.iterations, model.parameterisation,
+                self._convention, final_warp=True)
             if self.config.egomotion.average_forward_inverse:
                 camera_T_previous = combine_forward_inverse(forward.xi, inverse.xi,
                                                             model.parameterisation)[0]
@@ -226,17 +259,17 @@ class Tracker:
             camera_T_previous = camera_T_previous.double().cpu()
             camera_T_previous[:3, 3] *= scale
             previous_T_camera = se3.inverse(camera_T_previous).numpy()
-            error = losses.photometric_error(tensor, forward.warp.image)
+            error = losses.photometric_error(frame.image, forward.warp.image)
             quality = float(losses.masked_mean(error, forward.warp.valid))
             timings['egomotion'] = 1e3 * (time.perf_counter() - start)
         self._odom_T_camera = self._odom_T_camera @ previous_T_camera
-        self._previous = _Frame(tensor, sigma, depth, k, stamp_ns)
+        self._previous = frame
         odom_T_base = self._odom_T_camera @ np.linalg.inv(self.base_T_camera)
         estimate = Estimate(
-            stamp_ns=stamp_ns, index=self._processed, odom_T_base=odom_T_base,
+            stamp_ns=frame.stamp_ns, index=self._processed, odom_T_base=odom_T_base,
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
-            depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=net_intrinsics,
-            scale=scale, scale_source=scale_source, quality=quality, was_mono=was_mono,
-            timings_ms=timings)
+            depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=frame.intrinsics,
+            scale=scale, scale_source=scale_source, quality=quality,
+            was_mono=frame.was_mono, timings_ms=timings)
         self._processed += 1
         return estimate

@@ -18,10 +18,10 @@ from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  
                     render_sequence, WIDTH)
 
 
-def _tracker(parameterisation, scale_mode, images, depths, poses, **config):
+def _tracker(parameterisation, scale_mode, images, depths, poses, window='causal', **config):
     model = ModelConfig(image_height=HEIGHT, image_width=WIDTH, min_depth=MIN_DEPTH,
                         max_depth=MAX_DEPTH, parameterisation=parameterisation)
-    cfg = Config(model=model, egomotion=EgomotionConfig(iterations=4),
+    cfg = Config(model=model, egomotion=EgomotionConfig(iterations=4, window=window),
                  scale=ScaleConfig(mode=scale_mode), **config)
     return Tracker(cfg, oracle_networks(images, depths, poses, parameterisation), 'cpu')
 
@@ -101,3 +101,37 @@ def test_tracker_runs_pft_per_frame_with_real_networks(sequence):
     assert 'pft' not in first.timings_ms and second.timings_ms['pft'] > 0
     assert second.depth.shape == (HEIGHT, WIDTH) and np.isfinite(second.depth).all()
     assert np.isfinite(second.odom_T_base).all() and np.isfinite(second.quality)
+
+
+def test_centred_window_gives_the_same_trajectory_one_frame_late(sequence):
+    images, depths, poses = sequence
+    causal = _tracker(Parameterisation.SE3_EXP, 'network', images, depths, poses)
+    centred = _tracker(Parameterisation.SE3_EXP, 'network', images, depths, poses,
+                       window='centred')
+    expected = [causal.track(i + 1, image, INTRINSICS) for i, image in enumerate(images)]
+    late = [centred.track(i + 1, image, INTRINSICS) for i, image in enumerate(images)]
+    assert late[0] is None
+    late = late[1:] + [centred.finish()]
+    assert centred.finish() is None
+    for a, b in zip(expected, late):
+        assert a.stamp_ns == b.stamp_ns
+        assert np.abs(a.odom_T_base - b.odom_T_base).max() < 1e-9
+
+
+def test_centred_pft_window_has_both_neighbours(sequence, monkeypatch):
+    images, _, _ = sequence
+    model = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
+                        egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+    cfg = Config(model=model, egomotion=EgomotionConfig(iterations=1, window='centred'),
+                 pft=PFTConfig(mode='per_frame', epochs=1, average_last=1))
+    tracker = Tracker(cfg, build_networks(model), 'cpu')
+    windows = []
+    original = tracker._fine_tuner.refine
+    monkeypatch.setattr(tracker._fine_tuner, 'refine',
+                        lambda target, sources, k: windows.append(len(sources))
+                        or original(target, sources, k))
+    for index in range(3):
+        tracker.track(index + 1, images[index], INTRINSICS)
+    tracker.finish()
+    # frame 0: next only; frame 1: previous and next; frame 2 (finished): previous only.
+    assert windows == [1, 2, 1]
