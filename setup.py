@@ -34,6 +34,7 @@ setup(
         'rosbags>=0.10',  # ROS 1 / ROS 2 bag I/O without a ROS install
         'mcap>=1.1',      # streaming MCAP reads that recover the chunks of a truncated bag
         'tqdm',
+        'tensorboard',  # training scalars and image panels (torch.utils.tensorboard)
     ],
     extras_require={
         'ros': [

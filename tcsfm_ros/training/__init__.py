@@ -1,1 +1,7 @@
-"""Offline training loop, single or multi-GPU via torchrun (not implemented yet)."""
+"""Offline training: ``tcsfm train`` (CPU, one GPU with AMP, or DDP via torchrun).
+
+Modules: :mod:`.config` (the ``train:`` / ``data:`` sections and overrides), :mod:`.data`
+(windows and samplers), :mod:`.augment` (flip + colour jitter), :mod:`.optim` (Adam and the
+halving schedule), :mod:`.distributed`, :mod:`.logs` (JSONL, TensorBoard, panels),
+:mod:`.state` (resume), :mod:`.trainer` (the loop) and :mod:`.overfit` (the one-pair demo).
+"""
