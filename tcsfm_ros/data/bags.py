@@ -23,7 +23,12 @@ Writing (:func:`write_bag`): a rosbag2 folder (MCAP by default, sqlite3 optional
 version 8, message definitions embedded) with ``sensor_msgs/msg/Image``,
 ``sensor_msgs/msg/CameraInfo``, the ground truth as ``geometry_msgs/msg/PoseStamped`` (default;
 ``nav_msgs/msg/Odometry`` on request) and ``/clock`` (``rosgraph_msgs/msg/Clock``), every
-message stamped (header and bag time) with its frame's or pose's stamp.
+message stamped (header and bag time) with its frame's or pose's stamp. :class:`BagWriter`
+writes any message message by message (builders for Odometry, Path, 32FC1 Image, CameraInfo
+and TF; ``/clock`` as the stamps advance).
+
+:meth:`BagReader.frames_with_errors` is :meth:`BagReader.frames` that yields a
+:class:`FrameError` for a message it cannot deserialise or decode and goes on with the next.
 """
 
 from bisect import bisect_right
@@ -45,7 +50,8 @@ from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestor
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, decode_image, IMAGE_MSGTYPE, to_rgb
 
-__all__ = ['BagError', 'BagReader', 'CameraFrame', 'CameraInfoData', 'PoseSample',
+__all__ = ['BagError', 'BagReader', 'BagWriter', 'CameraFrame', 'CameraInfoData', 'FrameError',
+           'PoseSample',
            'decode_image', 'to_rgb', 'write_bag']
 
 CAMERA_INFO_MSGTYPE = 'sensor_msgs/msg/CameraInfo'
@@ -567,6 +573,29 @@ class BagReader:
                               frame_id=str(msg.header.frame_id), intrinsics=intrinsics,
                               camera_info=info, source_encoding=str(source_encoding))
 
+    def frames_with_errors(self, image_topic: Optional[str] = None,
+                           info_topic: Optional[str] = None) -> Iterator:
+        """Iterate over one image topic like :meth:`frames`, yielding errors instead of raising.
+
+        Each image message gives either a :class:`CameraFrame` or a :class:`FrameError` (it
+        cannot be deserialised or decoded); reading goes on with the next message. A storage
+        error or the end of a truncated bag gives a last, ``fatal`` :class:`FrameError`. Topic
+        choice and the CameraInfo topic are checked now (``BagError``), as in :meth:`frames`.
+        """
+        image_topic = self._pick_image_topic(image_topic)
+        info_topic = self._pick_info_topic(image_topic, info_topic)
+        infos = self.camera_infos(info_topic) if info_topic else []
+        infos = sorted(infos, key=lambda info: info.stamp_ns)
+        return _iterate_with_errors(self, image_topic, infos)
+
+    def message_count(self, topic: str) -> Optional[int]:
+        """Return how many messages ``topic`` has according to the bag's index (None: unknown)."""
+        reader = getattr(self._open(), '_reader', None)
+        if reader is None:
+            return None
+        counts = [c.msgcount for c in reader.connections if c.topic == topic]
+        return int(sum(counts)) if counts else 0
+
     def poses(self, topic: Optional[str] = None, parent: Optional[str] = None,
               child: Optional[str] = None) -> List[PoseSample]:
         """Read a trajectory.
@@ -932,3 +961,242 @@ def _pose_msg(types, header, pose: PoseSample, gt_msgtype: str):
                                                            covariance=np.zeros(36)),
         twist=types['geometry_msgs/msg/TwistWithCovariance'](twist=twist,
                                                              covariance=np.zeros(36)))
+
+
+# --- reading with per-message errors, message counts -----------------------------------------
+
+@dataclass
+class FrameError:
+    """An image message that did not give a frame (see :meth:`BagReader.frames_with_errors`).
+
+    ``stamp_ns`` is the header stamp where the message could be deserialised, else the bag's
+    receive time; ``fatal`` says that nothing after it can be read (storage error, truncation).
+    """
+
+    index: int
+    stamp_ns: int
+    topic: str
+    reason: str
+    fatal: bool = False
+
+
+def _iterate_with_errors(reader, topic: str, infos: List[CameraInfoData]) -> Iterator:
+    source = reader._open()
+    info_stamps = [info.stamp_ns for info in infos]
+    stream = source.messages([topic])
+    index, bag_time = 0, 0
+    while True:
+        try:
+            item = next(stream)
+        except StopIteration:
+            break
+        except Exception as err:  # noqa: B902 - storage errors of any kind
+            yield FrameError(index, int(bag_time), topic, f'bag unreadable after the previous '
+                             f'message ({type(err).__name__}: {err})', fatal=True)
+            return
+        _, msgtype, bag_time, raw = item
+        try:
+            msg = source.deserialize(raw, msgtype)
+        except Exception as err:  # noqa: B902 - serde errors of any kind
+            yield FrameError(index, int(bag_time), topic,
+                             f'cannot deserialise {msgtype} ({type(err).__name__}: {err})')
+            index += 1
+            continue
+        try:
+            stamp = _header_stamp(msg, bag_time)
+        except (AttributeError, TypeError, ValueError) as err:
+            stamp = int(bag_time)
+            yield FrameError(index, stamp, topic, f'malformed {msgtype} ({err})')
+            index += 1
+            continue
+        try:
+            image, kind = decode_image(msgtype, msg)
+            source_encoding = msg.encoding if msgtype == IMAGE_MSGTYPE else msg.format
+        except (AttributeError, ValueError) as err:
+            yield FrameError(index, stamp, topic, str(err))
+            index += 1
+            continue
+        position = bisect_right(info_stamps, stamp)
+        info = infos[position - 1] if position else None
+        intrinsics = info.intrinsics(image.shape[1], image.shape[0]) if info else None
+        yield CameraFrame(index=index, stamp_ns=stamp, image=image, encoding=kind,
+                          frame_id=str(msg.header.frame_id), intrinsics=intrinsics,
+                          camera_info=info, source_encoding=str(source_encoding))
+        index += 1
+    if source.truncation is not None:
+        yield FrameError(index, int(bag_time), topic, f'the bag is truncated after message '
+                         f'{source.message_count} ({source.truncation})', fatal=True)
+
+
+# --- writing arbitrary messages ---------------------------------------------------------------
+
+DEPTH_ENCODING = '32FC1'
+PATH_MSGTYPE = 'nav_msgs/msg/Path'
+
+
+class BagWriter:
+    """Write a new rosbag2 folder message by message through the rosbags typestore.
+
+    Builders for the messages the VO node publishes (Odometry, Path, 32FC1 depth Image,
+    CameraInfo, TF) plus :meth:`write` for any message object built from :attr:`types`.
+    Every message is written with its stamp as bag time; with ``clock`` a
+    ``rosgraph_msgs/msg/Clock`` is written on ``/clock`` whenever the stamp advances. A context
+    manager; the folder must not exist, and it is removed if writing fails inside ``with``.
+
+    Args:
+        path: the bag folder to create.
+        storage: ``'mcap'`` (default) or ``'sqlite3'``.
+        clock: also write ``/clock``.
+
+    """
+
+    def __init__(self, path, storage: str = 'mcap', clock: bool = True):
+        plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise ValueError(f'storage must be one of {sorted(plugins)}, got {storage!r}')
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f'{self.path} exists; BagWriter creates a new bag folder')
+        self.store = _newest_typestore()
+        self.types = self.store.types
+        self._writer = Writer(self.path, version=8, storage_plugin=plugins[storage])
+        self._writer.open()
+        self._connections = {}
+        self._clock = clock
+        self._clock_ns = None
+        self.counts: Dict[str, int] = {}
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, exc_type, *exc_info) -> None:
+        self.close()
+        if exc_type is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+
+    def close(self) -> None:
+        """Finish the bag (writes metadata.yaml); idempotent."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    # -- generic ------------------------------------------------------------------------
+    def write(self, topic: str, msgtype: str, msg, stamp_ns: int) -> None:
+        """Serialise ``msg`` (a :attr:`types` object of ``msgtype``) to ``topic`` at a stamp."""
+        if self._writer is None:
+            raise ValueError(f'{self.path}: BagWriter is closed')
+        stamp_ns = int(stamp_ns)
+        if self._clock and (self._clock_ns is None or stamp_ns > self._clock_ns):
+            clock_msg = self.types[CLOCK_MSGTYPE](clock=self.time(stamp_ns))
+            self._put('/clock', CLOCK_MSGTYPE, clock_msg, stamp_ns)
+            self._clock_ns = stamp_ns
+        self._put(topic, msgtype, msg, stamp_ns)
+
+    def _put(self, topic, msgtype, msg, stamp_ns):
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype,
+                                                                   typestore=self.store)
+        self._writer.write(self._connections[topic], stamp_ns,
+                           self.store.serialize_cdr(msg, msgtype))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def time(self, stamp_ns: int):
+        """Return a ``builtin_interfaces/msg/Time``."""
+        return _time(self.types['builtin_interfaces/msg/Time'], stamp_ns)
+
+    def header(self, stamp_ns: int, frame_id: str):
+        """Return a ``std_msgs/msg/Header``."""
+        return self.types['std_msgs/msg/Header'](stamp=self.time(stamp_ns), frame_id=frame_id)
+
+    def pose(self, transform: np.ndarray):
+        """Return a ``geometry_msgs/msg/Pose`` of a 4x4 rigid transform."""
+        matrix = np.asarray(transform, dtype=np.float64)
+        q = _matrix_to_quat(matrix[:3, :3])
+        types = self.types
+        return types['geometry_msgs/msg/Pose'](
+            position=types['geometry_msgs/msg/Point'](x=matrix[0, 3], y=matrix[1, 3],
+                                                      z=matrix[2, 3]),
+            orientation=types['geometry_msgs/msg/Quaternion'](x=q[0], y=q[1], z=q[2], w=q[3]))
+
+    def _vector(self, values):
+        x, y, z = (float(v) for v in values)
+        return self.types['geometry_msgs/msg/Vector3'](x=x, y=y, z=z)
+
+    # -- the VO node's messages -----------------------------------------------------------
+    def write_odometry(self, topic: str, stamp_ns: int, frame_id: str, child_frame_id: str,
+                       parent_T_child: np.ndarray, pose_covariance: Sequence[float],
+                       linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0),
+                       twist_covariance: Optional[Sequence[float]] = None) -> None:
+        """Write a ``nav_msgs/msg/Odometry`` (36-value row-major covariances)."""
+        types = self.types
+        twist_covariance = pose_covariance if twist_covariance is None else twist_covariance
+        twist = types['geometry_msgs/msg/Twist'](linear=self._vector(linear),
+                                                 angular=self._vector(angular))
+        msg = types[ODOMETRY_MSGTYPE](
+            header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id,
+            pose=types['geometry_msgs/msg/PoseWithCovariance'](
+                pose=self.pose(parent_T_child),
+                covariance=np.asarray(pose_covariance, dtype=np.float64).reshape(36)),
+            twist=types['geometry_msgs/msg/TwistWithCovariance'](
+                twist=twist,
+                covariance=np.asarray(twist_covariance, dtype=np.float64).reshape(36)))
+        self.write(topic, ODOMETRY_MSGTYPE, msg, stamp_ns)
+
+    def write_path(self, topic: str, stamp_ns: int, frame_id: str,
+                   poses: Sequence[Tuple[int, np.ndarray]]) -> None:
+        """Write a ``nav_msgs/msg/Path`` of ``(stamp_ns, frame_T_pose)`` pairs."""
+        stamped = [self.types[POSE_STAMPED_MSGTYPE](header=self.header(stamp, frame_id),
+                                                    pose=self.pose(matrix))
+                   for stamp, matrix in poses]
+        msg = self.types[PATH_MSGTYPE](header=self.header(stamp_ns, frame_id), poses=stamped)
+        self.write(topic, PATH_MSGTYPE, msg, stamp_ns)
+
+    def write_image(self, topic: str, stamp_ns: int, frame_id: str, image: np.ndarray,
+                    encoding: Optional[str] = None) -> None:
+        """Write a raw ``sensor_msgs/msg/Image``: 32FC1 for float32 ``HxW``, else as write_bag."""
+        image = np.asarray(image)
+        if image.dtype == np.float32 and image.ndim == 2:
+            encoding, step = encoding or DEPTH_ENCODING, 4 * image.shape[1]
+            if encoding != DEPTH_ENCODING:
+                raise ValueError(f'a float32 image is written as 32FC1, not {encoding!r}')
+            data = np.ascontiguousarray(image.astype('<f4')).reshape(-1).view(np.uint8)
+            height, width = image.shape
+        else:
+            frame = CameraFrame(0, stamp_ns, image, encoding or '', frame_id, None)
+            encoding, height, width, step, data = _image_fields(frame)
+        msg = self.types[IMAGE_MSGTYPE](header=self.header(stamp_ns, frame_id), height=height,
+                                        width=width, encoding=encoding, is_bigendian=0,
+                                        step=step, data=data)
+        self.write(topic, IMAGE_MSGTYPE, msg, stamp_ns)
+
+    def write_camera_info(self, topic: str, stamp_ns: int, frame_id: str,
+                          camera: 'Intrinsics | CameraInfoData') -> None:
+        """Write a ``sensor_msgs/msg/CameraInfo`` (pinhole, D = 0 for plain intrinsics)."""
+        info = camera if isinstance(camera, CameraInfoData) else \
+            CameraInfoData.from_intrinsics(camera)
+        types = self.types
+        roi = types['sensor_msgs/msg/RegionOfInterest'](x_offset=0, y_offset=0, height=0,
+                                                        width=0, do_rectify=False)
+        msg = types[CAMERA_INFO_MSGTYPE](
+            header=self.header(stamp_ns, frame_id), height=int(info.height),
+            width=int(info.width), distortion_model=info.distortion_model,
+            d=np.asarray(info.d, dtype=np.float64).reshape(-1),
+            k=np.asarray(info.k, dtype=np.float64).reshape(9),
+            r=np.asarray(info.r, dtype=np.float64).reshape(9),
+            p=np.asarray(info.p, dtype=np.float64).reshape(12), binning_x=0, binning_y=0,
+            roi=roi)
+        self.write(topic, CAMERA_INFO_MSGTYPE, msg, stamp_ns)
+
+    def write_transform(self, topic: str, stamp_ns: int, parent: str, child: str,
+                        parent_T_child: np.ndarray) -> None:
+        """Write a ``tf2_msgs/msg/TFMessage`` holding one transform."""
+        matrix = np.asarray(parent_T_child, dtype=np.float64)
+        q = _matrix_to_quat(matrix[:3, :3])
+        types = self.types
+        transform = types['geometry_msgs/msg/TransformStamped'](
+            header=self.header(stamp_ns, parent), child_frame_id=child,
+            transform=types['geometry_msgs/msg/Transform'](
+                translation=self._vector(matrix[:3, 3]),
+                rotation=types['geometry_msgs/msg/Quaternion'](x=q[0], y=q[1], z=q[2],
+                                                               w=q[3])))
+        self.write(topic, TF_MSGTYPE, types[TF_MSGTYPE](transforms=[transform]), stamp_ns)

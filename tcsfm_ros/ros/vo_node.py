@@ -31,7 +31,8 @@ import torch
 
 from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
-from tcsfm_ros.core.tracker import Tracker, TrackerError
+from tcsfm_ros.core.session import NON_FINITE, REJECTED, SKIPPED, TrackingSession
+from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.params import build_config, build_node_parameters, default_parameters
 
@@ -98,6 +99,7 @@ class VoNode(Node):
             raise StartupError(str(error)) from None
         self.device = select_device(self.params.device)
         self.tracker = Tracker(self.config, networks, self.device)
+        self._session = TrackingSession(self.tracker)
 
         if self.params.queue_mode == 'all':
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
@@ -125,9 +127,6 @@ class VoNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
 
         self._path = deque(maxlen=self.params.path_max_length)
-        self._anchor = np.eye(4)          # odom_T_(tracker's odom) after resets
-        self._last_odom_T_base = np.eye(4)
-        self._last_stamp_ns = None
         self._state = 'waiting for camera_info'
         self._counters = _Counters()
         bound = self.params.queue_size if self.params.queue_mode == 'latest' else None
@@ -233,38 +232,36 @@ class VoNode(Node):
 
     def _restart(self, reason: str):
         """Restart the tracker; the next pose continues from the last published one."""
-        self._anchor = self._last_odom_T_base.copy()
-        self.tracker.reset()
-        self._last_stamp_ns = None
+        self._session.restart()
         self.get_logger().info(f'tracking restarted: {reason}')
 
     def _process(self, stamp_ns, header, image, intrinsics, received):
-        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
-            self.get_logger().warn(f'stamp went back from {self._last_stamp_ns} to {stamp_ns} '
+        last_stamp_ns = self._session.last_input_ns
+        step = self._session.track(stamp_ns, image, intrinsics)
+        if step.restarted:
+            self.get_logger().warn(f'stamp went back from {last_stamp_ns} to {stamp_ns} '
                                    'ns (bag loop?): restarting tracking',
                                    throttle_duration_sec=5.0)
-            self._restart('stamp went back')
-        try:
-            estimate = self.tracker.track(stamp_ns, image, intrinsics)
-        except TrackerError as error:
+            self.get_logger().info(f'tracking restarted: {step.restarted}')
+        if step.status == REJECTED:
             self._counters.rejected += 1
-            self._counters.last_problem = str(error)
-            self.get_logger().warn(f'frame rejected: {error}', throttle_duration_sec=5.0)
+            self._counters.last_problem = step.reason
+            self.get_logger().warn(f'frame rejected: {step.reason}', throttle_duration_sec=5.0)
             return
-        if estimate is None:  # input.stride skipped it
+        if step.status == SKIPPED:  # input.stride skipped it
             return
-        if not (np.isfinite(estimate.odom_T_base).all() and np.isfinite(estimate.depth).any()):
+        if step.status == NON_FINITE:
             self._state = 'error: non-finite output'
-            self._counters.last_problem = 'non-finite output: not published, tracker reset'
+            self._counters.last_problem = step.reason
             self.get_logger().error(self._counters.last_problem, throttle_duration_sec=5.0)
-            self._restart('non-finite output')
+            self.get_logger().info('tracking restarted: non-finite output')
             return
-        previous = self._last_odom_T_base if self._last_stamp_ns is not None else None
-        dt_s = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns else 0.0
-        odom_T_base = self._anchor @ estimate.odom_T_base
-        self._publish(header, estimate, odom_T_base, previous, dt_s)
-        self._last_odom_T_base = odom_T_base
-        self._last_stamp_ns = stamp_ns
+        if step.estimate.stamp_ns != stamp_ns:  # a centred window finished the previous frame
+            header = type(header)(frame_id=header.frame_id)
+            header.stamp.sec, header.stamp.nanosec = divmod(step.estimate.stamp_ns,
+                                                            1_000_000_000)
+        self._publish(header, step.estimate, step.odom_T_base, step.previous_odom_T_base,
+                      step.dt_s)
         self._counters.processed += 1
         self._counters.latencies_ms.append(1e3 * (time.monotonic() - received))
 

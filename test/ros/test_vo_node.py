@@ -148,6 +148,12 @@ def test_every_frame_gives_one_odometry_in_all_mode():
         assert np.isfinite(values).mean() > 0.5
         lengths = [len(p.poses) for p in harness.paths]
         assert lengths[:3] == [1, 2, 3] and max(lengths) == 100 and lengths[-1] == 100
+        deadline = time.monotonic() + 5  # diagnostics come at 1 Hz: wait for a fresh one
+        while time.monotonic() < deadline and not any(
+                kv.key == 'processed' and kv.value == '500'
+                for kv in (harness.diagnostics[-1].status[0].values if harness.diagnostics
+                           else [])):
+            time.sleep(0.1)
         assert harness.diagnostics, 'no /diagnostics within the run'
         keys = {kv.key: kv.value for kv in harness.diagnostics[-1].status[0].values}
         assert keys['device'] == 'cpu' and int(keys['processed']) == 500

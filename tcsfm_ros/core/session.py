@@ -1,0 +1,120 @@
+"""A tracking session: the tracker plus the few rules the node and ``tcsfm replay`` share.
+
+:class:`Tracker` integrates one trajectory and refuses stamps that do not increase. A stream
+(a robot, a bag played in a loop, a replay) also needs:
+
+* a restart when the stamp goes back (or repeats): the tracker is reset and tracking starts
+  again at this frame;
+* an anchor, so the published pose stays continuous across a restart: poses after a restart
+  are ``anchor @ tracker pose`` with the anchor the last published ``odom_T_base``;
+* a guard against non-finite output: such a frame is not published and tracking restarts;
+* the previous published pose and the time since it (for the twist).
+
+:class:`TrackingSession` holds exactly that; ``vo_node`` and :mod:`tcsfm_ros.replay` both run
+every frame through :meth:`TrackingSession.track`, so they give the same trajectory on the same
+frames.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.tracker import Estimate, Tracker, TrackerError
+
+#: :attr:`Step.status` values.
+TRACKED = 'tracked'
+SKIPPED = 'skipped'          # input.stride skips the frame
+REJECTED = 'rejected'        # the tracker refused the input (TrackerError)
+NON_FINITE = 'non_finite'    # output not finite: not published, tracking restarted
+
+
+@dataclass
+class Step:
+    """What one frame gave.
+
+    Attributes:
+        stamp_ns: the frame's stamp.
+        status: :data:`TRACKED`, :data:`SKIPPED`, :data:`REJECTED` or :data:`NON_FINITE`.
+        estimate: the tracker's estimate (None unless tracked or non-finite).
+        odom_T_base: the published pose ``anchor @ estimate.odom_T_base`` (tracked only).
+        previous_odom_T_base: the pose published before it since the last restart (None for
+            the first frame after a (re)start).
+        dt_s: seconds since that previous pose (0 without one).
+        reason: why the frame was not tracked ('' when tracked).
+        restarted: the reason tracking restarted before this frame ('stamp went back'), or ''.
+
+    """
+
+    stamp_ns: int
+    status: str
+    estimate: Optional[Estimate] = None
+    odom_T_base: Optional[np.ndarray] = None
+    previous_odom_T_base: Optional[np.ndarray] = None
+    dt_s: float = 0.0
+    reason: str = ''
+    restarted: str = ''
+
+
+class TrackingSession:
+    """Run frames through a :class:`Tracker` with restart, anchoring and a non-finite guard."""
+
+    def __init__(self, tracker: Tracker):
+        """Start a session on ``tracker`` (the odometry frame is the base at the first frame)."""
+        self.tracker = tracker
+        self.anchor = np.eye(4)            # odom_T_(tracker's odom) after restarts
+        self.last_odom_T_base = np.eye(4)  # last published pose
+        self.last_stamp_ns: Optional[int] = None   # stamp of the last published pose
+        self.last_input_ns: Optional[int] = None   # last stamp the tracker accepted
+        self.restarts = 0
+
+    def restart(self):
+        """Restart the tracker; the next pose continues from the last published one."""
+        self.anchor = self.last_odom_T_base.copy()
+        self.tracker.reset()
+        self.last_stamp_ns = None
+        self.last_input_ns = None
+        self.restarts += 1
+
+    def track(self, stamp_ns: int, image: np.ndarray, intrinsics: Intrinsics) -> Step:
+        """Process one frame (see the module docstring); never raises :class:`TrackerError`.
+
+        The step describes the estimate the tracker returned; with a centred window that is
+        the previous frame's (``Step.stamp_ns`` is then that frame's stamp).
+        """
+        restarted = ''
+        if self.last_input_ns is not None and stamp_ns <= self.last_input_ns:
+            restarted = 'stamp went back'
+            self.restart()
+        try:
+            estimate = self.tracker.track(stamp_ns, image, intrinsics)
+        except TrackerError as error:
+            return Step(stamp_ns, REJECTED, reason=str(error), restarted=restarted)
+        self.last_input_ns = stamp_ns
+        if estimate is None:
+            return Step(stamp_ns, SKIPPED, reason='no estimate for this frame now '
+                        '(input.stride skips it, or the centred window holds it back)',
+                        restarted=restarted)
+        return self._publishable(estimate, restarted)
+
+    def finish(self) -> Optional[Step]:
+        """Return the step of an estimate the tracker still holds back (centred window)."""
+        finish = getattr(self.tracker, 'finish', None)
+        estimate = finish() if finish is not None else None
+        return None if estimate is None else self._publishable(estimate, '')
+
+    def _publishable(self, estimate: Estimate, restarted: str) -> Step:
+        stamp_ns = estimate.stamp_ns
+        if not (np.isfinite(estimate.odom_T_base).all() and np.isfinite(estimate.depth).any()):
+            self.restart()
+            return Step(stamp_ns, NON_FINITE, estimate,
+                        reason='non-finite output: not published, tracker reset',
+                        restarted=restarted)
+        previous = self.last_odom_T_base if self.last_stamp_ns is not None else None
+        dt_s = (stamp_ns - self.last_stamp_ns) * 1e-9 if self.last_stamp_ns else 0.0
+        odom_T_base = self.anchor @ estimate.odom_T_base
+        self.last_odom_T_base = odom_T_base
+        self.last_stamp_ns = stamp_ns
+        return Step(stamp_ns, TRACKED, estimate, odom_T_base, previous, dt_s,
+                    restarted=restarted)

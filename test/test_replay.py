@@ -1,0 +1,239 @@
+"""``tcsfm replay``: the node's pipeline over a bag, without DDS, with gaps and evaluation."""
+
+import argparse
+import json
+from pathlib import Path
+import sys
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from tcsfm_ros.cli import replay as replay_cli
+from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
+from tcsfm_ros.core.config import (Config, EgomotionConfig, ModelConfig, Parameterisation,
+                                   ScaleConfig)
+from tcsfm_ros.core.session import TRACKED, TrackingSession
+from tcsfm_ros.core.tracker import Tracker
+from tcsfm_ros.data.bags import BagReader, BagWriter
+from tcsfm_ros.evaluation.trajectory import read_kitti, read_tum
+from tcsfm_ros.replay import (find_default_model, node_config, OUTPUT_FILES, parse_overrides,
+                              replay, ReplayError, segment_lengths)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
+from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
+                    render_sequence, WIDTH)
+
+# The shared data pack sits next to the repository (shared/data/bags, see its README).
+KITTI_BAG = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'bags' / 'kitti06_0-50'
+TINY = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
+                   egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+FRAMES = 12
+PERIOD_NS = 100_000_000
+START_NS = 1_000_000_000
+
+
+def _stamp(i):
+    return START_NS + i * PERIOD_NS
+
+
+def _oracle_config():
+    model = ModelConfig(image_height=HEIGHT, image_width=WIDTH, min_depth=MIN_DEPTH,
+                        max_depth=MAX_DEPTH, parameterisation=Parameterisation.SE3_EXP)
+    return Config(model=model, egomotion=EgomotionConfig(iterations=1),
+                  scale=ScaleConfig(mode='network'))
+
+
+@pytest.fixture(scope='module')
+def sequence():
+    return render_sequence(FRAMES)
+
+
+@pytest.fixture(scope='module')
+def oracle_bag(sequence, tmp_path_factory):
+    """Oracle frames, plus an unsupported-encoding and a corrupt image message between them."""
+    images, _, poses = sequence
+    path = tmp_path_factory.mktemp('bags') / 'oracle'
+    image_topic, info_topic = '/camera/image_raw', '/camera/camera_info'
+    with BagWriter(path) as writer:
+        for i, image in enumerate(images):
+            stamp = _stamp(i)
+            writer.write(
+                '/ground_truth/pose', 'geometry_msgs/msg/PoseStamped',
+                writer.types['geometry_msgs/msg/PoseStamped'](
+                    header=writer.header(stamp, 'world'), pose=writer.pose(poses[i].numpy())),
+                stamp)
+            writer.write_image(image_topic, stamp, 'camera_optical_frame', image, 'rgb8')
+            writer.write_camera_info(info_topic, stamp, 'camera_optical_frame', INTRINSICS)
+            if i == 3:  # a float image the decoder refuses
+                writer.write_image(image_topic, stamp + PERIOD_NS // 3, 'camera_optical_frame',
+                                   np.ones((HEIGHT, WIDTH), np.float32))
+            if i == 6:  # bytes that are not a CDR Image
+                writer._writer.write(writer._connections[image_topic], stamp + PERIOD_NS // 2,
+                                     b'\x00\x01\x00\x00broken')
+    return path
+
+
+@pytest.fixture(scope='module')
+def oracle_replay(sequence, oracle_bag, tmp_path_factory):
+    images, depths, poses = sequence
+    out = tmp_path_factory.mktemp('replay') / 'out'
+    networks = oracle_networks(images, depths, poses, Parameterisation.SE3_EXP)
+    return replay(oracle_bag, out, networks=networks, config=_oracle_config(),
+                  gt_topic='/ground_truth/pose', device='cpu', progress=False,
+                  preview_every=4)
+
+
+def test_every_frame_is_a_pose_or_an_explicit_gap(oracle_replay):
+    records = oracle_replay.frames
+    assert len(records) == FRAMES + 2
+    assert [r.index for r in records] == list(range(FRAMES + 2))
+    gaps = oracle_replay.gaps
+    assert len(gaps) == 2 and len(oracle_replay.tracked) == FRAMES
+    assert gaps[0].index == 4 and 'unsupported image encoding' in gaps[0].reason
+    assert gaps[1].index == 8 and 'deserialise' in gaps[1].reason
+    # The frames after each bad message were processed.
+    assert all(r.status == 'tracked' for r in records if r not in gaps)
+    assert [r.stamp_ns for r in oracle_replay.tracked] == [_stamp(i) for i in range(FRAMES)]
+
+
+def test_oracle_replay_is_exact_and_writes_every_file(oracle_replay):
+    out = oracle_replay.out
+    for name in OUTPUT_FILES:
+        assert (out / name.rstrip('/')).exists(), name
+    assert len(list((out / 'depth').glob('*.png'))) == 3
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['frames'] == FRAMES + 2 and metrics['tracked'] == FRAMES
+    assert len(metrics['gaps']) == 2
+    assert metrics['ate_m']['raw'] < 1e-4 and metrics['ate_m']['sim3'] < 1e-4
+    assert metrics['ground_truth']['segment_lengths_m'] == [10.0]
+    raw = metrics['evaluation']['raw']
+    assert raw['num_segments'] >= 1 and raw['t_err_percent'] < 1e-2
+    assert '10' in raw['per_length']
+    assert metrics['timings_ms']['depth']['count'] == FRAMES
+    report = (out / 'report.md').read_text()
+    assert 'unsupported image encoding' in report and '| raw |' in report
+
+
+def test_trajectory_files_parse_back(oracle_replay):
+    out = oracle_replay.out
+    poses = np.stack([r.odom_T_base for r in oracle_replay.tracked])
+    kitti = read_kitti(out / 'odom_T_base.kitti.txt')
+    assert kitti.shape == (FRAMES, 4, 4) and np.abs(kitti - poses).max() < 1e-6
+    stamps, tum = read_tum(out / 'odom_T_base.tum.txt')
+    assert np.allclose(stamps, [_stamp(i) * 1e-9 for i in range(FRAMES)], atol=1e-6)
+    assert np.abs(tum[:, :3, 3] - poses[:, :3, 3]).max() < 1e-6
+    camera = read_kitti(out / 'camera.kitti.txt')
+    assert np.abs(camera[0] - np.eye(4)).max() < 1e-9
+    # Driving forward: the camera moves along its optical axis, the base along +x.
+    assert camera[-1][2, 3] > 10 and poses[-1][0, 3] > 10
+    rows = (out / 'frames.csv').read_text().splitlines()
+    assert rows[0].startswith('index,stamp_ns,status') and len(rows) == FRAMES + 3
+
+
+def test_output_bag_reads_back(oracle_replay):
+    bag = oracle_replay.out / 'bag'
+    with BagReader(bag) as reader:
+        topics = reader.topics()
+        assert topics['/odom'] == 'nav_msgs/msg/Odometry'
+        assert topics['/path'] == 'nav_msgs/msg/Path'
+        assert topics['/depth/image'] == 'sensor_msgs/msg/Image'
+        assert topics['/depth/camera_info'] == 'sensor_msgs/msg/CameraInfo'
+        assert '/clock' in topics and '/tf' in topics
+        odometry = reader.poses('/odom')
+    assert len(odometry) == FRAMES
+    assert [p.stamp_ns for p in odometry] == [_stamp(i) for i in range(FRAMES)]
+    assert all(p.frame_id == 'odom' and p.child_frame_id == 'base_link' for p in odometry)
+    expected = np.stack([r.odom_T_base for r in oracle_replay.tracked])
+    # Quaternions re-orthonormalise the float32-integrated rotations (~1e-7).
+    assert np.abs(np.stack([p.parent_T_child for p in odometry]) - expected).max() < 1e-6
+    with AnyReader([bag]) as reader:
+        depth = [reader.deserialize(raw, c.msgtype)
+                 for c, _, raw in reader.messages([c for c in reader.connections
+                                                   if c.topic == '/depth/image'])]
+        paths = [reader.deserialize(raw, c.msgtype)
+                 for c, _, raw in reader.messages([c for c in reader.connections
+                                                   if c.topic == '/path'])]
+    assert len(depth) == FRAMES and depth[0].encoding == '32FC1'
+    assert depth[0].header.frame_id == 'camera_optical_frame'
+    values = np.frombuffer(bytes(depth[0].data), np.float32).reshape(HEIGHT, WIDTH)
+    assert np.isfinite(values).mean() > 0.5 and np.nanmin(values) > 0
+    assert [len(p.poses) for p in paths] == list(range(1, FRAMES + 1))
+
+
+def test_stamp_going_back_restarts_and_keeps_the_pose_continuous(sequence):
+    images, depths, poses = sequence
+    config = _oracle_config()
+    session = TrackingSession(Tracker(config, oracle_networks(
+        images, depths, poses, Parameterisation.SE3_EXP), 'cpu'))
+    steps = [session.track(_stamp(i), images[i], INTRINSICS) for i in range(6)]
+    # The bag loops: stamps go back, the camera continues (frames 6.. of the drive).
+    steps += [session.track(_stamp(i - 6), images[i], INTRINSICS) for i in range(6, 9)]
+    assert all(s.status == TRACKED for s in steps)
+    assert steps[6].restarted == 'stamp went back' and session.restarts == 1
+    assert steps[6].previous_odom_T_base is None
+    assert np.abs(steps[6].odom_T_base - steps[5].odom_T_base).max() < 1e-12
+    step = steps[7].odom_T_base[:3, 3] - steps[6].odom_T_base[:3, 3]
+    assert 0.9 < np.linalg.norm(step) < 1.1   # tracking goes on at 1 m per frame
+
+
+def test_replay_matches_the_node_conventions():
+    nav_msgs = pytest.importorskip('nav_msgs')  # noqa: F841 - conversions needs the messages
+    from tcsfm_ros.replay import pose_covariance
+    from tcsfm_ros.ros import conversions
+    from tcsfm_ros.ros.params import NodeParameters
+    import tcsfm_ros.replay as module
+    node = NodeParameters()
+    assert (node.odom_frame, node.base_frame) == (module.ODOM_FRAME, module.BASE_FRAME)
+    assert node.path_max_length == module.PATH_MAX_LENGTH
+    assert node.lost_quality == module.LOST_QUALITY
+    for quality in (float('nan'), 0.0, 0.01, 0.2, 0.31, 5.0):
+        ours, lost = pose_covariance(quality)
+        theirs, their_lost = conversions.pose_covariance(quality, node.lost_quality)
+        assert lost == their_lost and np.array_equal(ours, theirs)
+
+
+def test_config_overrides_and_default_model(tmp_path):
+    overrides = parse_overrides(['egomotion.iterations=1', 'scale.mode=fixed',
+                                 'camera.base_T_camera_xyz=[0.1, 0, 1.5]'])
+    assert overrides == {'egomotion.iterations': 1, 'scale.mode': 'fixed',
+                         'camera.base_T_camera_xyz': (0.1, 0, 1.5)}
+    # The node resets the core sections to its parameter defaults: so does replay.
+    saved = Config(model=TINY, egomotion=EgomotionConfig(iterations=2))
+    config = node_config(saved, overrides)
+    assert config.model == TINY and config.egomotion.iterations == 1
+    assert node_config(saved).egomotion.iterations == Config().egomotion.iterations
+    with pytest.raises(ReplayError, match='section'):
+        parse_overrides(['iterations'])
+    found = find_default_model()
+    assert found is None or found.suffix == '.pt'
+    assert segment_lengths(59.9) == [10.0, 20.0, 25.0, 50.0]
+    assert segment_lengths(350.0) == [100.0, 200.0, 300.0]
+
+
+@pytest.mark.skipif(not KITTI_BAG.exists(), reason='shared KITTI 06 bag not present')
+def test_cli_replays_the_kitti_bag_end_to_end(tmp_path, capsys):
+    checkpoint = tmp_path / 'tiny.pt'
+    save_checkpoint(checkpoint, Config(model=TINY), *build_networks(TINY))
+    parser = argparse.ArgumentParser()
+    replay_cli.add_parser(parser.add_subparsers())
+    out = tmp_path / 'out'
+    args = parser.parse_args(['replay', str(KITTI_BAG), '--out', str(out), '--model',
+                              str(checkpoint), '--gt-topic', '/kitti/ground_truth/pose',
+                              '--set', 'egomotion.iterations=1', '--device', 'cpu',
+                              '--quiet', '--no-video', '--preview-every', '25'])
+    assert args.handler(args) == 0
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['frames'] == 51 and metrics['tracked'] == 51 and not metrics['gaps']
+    assert metrics['ground_truth']['frames_evaluated'] == 51
+    assert metrics['ground_truth']['segment_lengths_m'] == [10.0, 20.0, 25.0, 50.0]
+    assert metrics['config']['egomotion']['iterations'] == 1
+    for name in ('raw', 'scale', 'sim3'):
+        assert np.isfinite(metrics['ate_m'][name])
+    with BagReader(out / 'bag') as reader:
+        assert len(reader.poses('/odom')) == 51
+    assert read_kitti(out / 'odom_T_base.kitti.txt').shape == (51, 4, 4)
+    assert (out / 'trajectory.png').stat().st_size > 1000
+    assert '51/51 frames tracked' in capsys.readouterr().out
+    # A second run into the same folder is refused unless told to overwrite.
+    assert args.handler(args) == 2
