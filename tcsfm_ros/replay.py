@@ -43,7 +43,8 @@ import yaml
 
 from tcsfm_ros.core.checkpoint import load_checkpoint
 from tcsfm_ros.core.config import Config
-from tcsfm_ros.core.session import NON_FINITE, REJECTED, SKIPPED, TrackingSession
+from tcsfm_ros.core.session import (NON_FINITE, pose_covariance, REJECTED, SKIPPED,
+                                    TrackingSession)
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, FrameError, PoseSample
 from tcsfm_ros.data.undistort import Undistorter
@@ -70,11 +71,6 @@ OUTPUT_FILES = {
 # vo_node's defaults (tcsfm_ros.ros.params.NodeParameters; a test keeps them equal).
 ODOM_FRAME, BASE_FRAME = 'odom', 'base_link'
 PATH_MAX_LENGTH = 1000
-LOST_QUALITY = 0.3
-# tcsfm_ros.ros.conversions (a test keeps them equal).
-BASE_POSITION_VARIANCE = 1e-4
-BASE_ROTATION_VARIANCE = 1e-5
-LOST_VARIANCE = 1e3
 
 TOPICS = {'odom': '/odom', 'path': '/path', 'depth': '/depth/image',
           'depth_info': '/depth/camera_info', 'tf': '/tf'}
@@ -142,18 +138,6 @@ def node_config(checkpoint_config: Config, overrides: Optional[Dict[str, Any]] =
 
 
 # --- node-equivalent message contents --------------------------------------------------------
-
-def pose_covariance(quality: float,
-                    lost_quality: float = LOST_QUALITY) -> Tuple[np.ndarray, bool]:
-    """Return the node's 36-value pose covariance and whether tracking is lost."""
-    lost = not math.isfinite(quality) or quality > lost_quality
-    if lost:
-        diagonal = [LOST_VARIANCE] * 6
-    else:
-        growth = 1.0 + (quality / (0.1 * lost_quality)) ** 2
-        diagonal = [BASE_POSITION_VARIANCE * growth] * 3 + [BASE_ROTATION_VARIANCE * growth] * 3
-    return np.diag(diagonal).reshape(-1), lost
-
 
 def twist(previous: Optional[np.ndarray], current: np.ndarray, dt_s: float):
     """Return the node's ``(linear, angular)`` twist of the base (base frame, per second)."""

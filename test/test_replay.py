@@ -178,19 +178,28 @@ def test_stamp_going_back_restarts_and_keeps_the_pose_continuous(sequence):
 
 
 def test_replay_matches_the_node_conventions():
-    nav_msgs = pytest.importorskip('nav_msgs')  # noqa: F841 - conversions needs the messages
-    from tcsfm_ros.replay import pose_covariance
-    from tcsfm_ros.ros import conversions
-    from tcsfm_ros.ros.params import NodeParameters
     import tcsfm_ros.replay as module
+    from tcsfm_ros.core.session import LOST_QUALITY
+    from tcsfm_ros.ros.params import NodeParameters
     node = NodeParameters()
     assert (node.odom_frame, node.base_frame) == (module.ODOM_FRAME, module.BASE_FRAME)
     assert node.path_max_length == module.PATH_MAX_LENGTH
-    assert node.lost_quality == module.LOST_QUALITY
-    for quality in (float('nan'), 0.0, 0.01, 0.2, 0.31, 5.0):
-        ours, lost = pose_covariance(quality)
-        theirs, their_lost = conversions.pose_covariance(quality, node.lost_quality)
-        assert lost == their_lost and np.array_equal(ours, theirs)
+    assert node.lost_quality == LOST_QUALITY
+
+
+def test_pose_covariance_known_answers():
+    from tcsfm_ros.core.session import (BASE_POSITION_VARIANCE, BASE_ROTATION_VARIANCE,
+                                        LOST_VARIANCE, pose_covariance)
+    values, lost = pose_covariance(0.0)
+    diagonal = np.diag(values.reshape(6, 6))
+    assert not lost and np.allclose(diagonal, [BASE_POSITION_VARIANCE] * 3
+                                    + [BASE_ROTATION_VARIANCE] * 3)
+    values, _ = pose_covariance(0.03)  # a tenth of the lost threshold doubles it
+    assert np.allclose(np.diag(values.reshape(6, 6)), 2 * diagonal)
+    for quality in (float('nan'), 0.31):
+        values, lost = pose_covariance(quality)
+        assert lost and np.all(np.diag(values.reshape(6, 6)) == LOST_VARIANCE)
+        assert np.isfinite(values).all()
 
 
 def test_config_overrides_and_default_model(tmp_path):

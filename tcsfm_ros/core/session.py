@@ -16,6 +16,7 @@ frames.
 """
 
 from dataclasses import dataclass
+import math
 from typing import Optional
 
 import numpy as np
@@ -118,3 +119,26 @@ class TrackingSession:
         self.last_stamp_ns = stamp_ns
         return Step(stamp_ns, TRACKED, estimate, odom_T_base, previous, dt_s,
                     restarted=restarted)
+
+
+# Covariance of a well-tracked frame (m^2 and rad^2 per frame) and its growth with the residual.
+LOST_QUALITY = 0.3
+BASE_POSITION_VARIANCE = 1e-4
+BASE_ROTATION_VARIANCE = 1e-5
+LOST_VARIANCE = 1e3
+
+
+def pose_covariance(quality: float, lost_quality: float = LOST_QUALITY):
+    """Return the 6x6 pose covariance (row-major, 36 values) and whether tracking is lost.
+
+    Finite and non-zero always; it grows with the square of the photometric residual
+    (``1 + (quality / (0.1 lost_quality))^2``) and is large (but finite) when the residual is
+    above ``lost_quality`` or unknown. The node and replay both report this.
+    """
+    lost = not math.isfinite(quality) or quality > lost_quality
+    if lost:
+        diagonal = [LOST_VARIANCE] * 6
+    else:
+        growth = 1.0 + (quality / (0.1 * lost_quality)) ** 2
+        diagonal = [BASE_POSITION_VARIANCE * growth] * 3 + [BASE_ROTATION_VARIANCE * growth] * 3
+    return np.diag(diagonal).reshape(-1), lost

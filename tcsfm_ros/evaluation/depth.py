@@ -111,6 +111,16 @@ def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
     pred = pred_depth[mask]
     if gt.size == 0:
         raise ValueError('no valid GT pixels in this image')
+    pred, ratio = scale_and_clip(gt, pred, min_depth, max_depth, median_scaling)
+    return compute_depth_errors(gt, pred), ratio
+
+
+def scale_and_clip(gt: np.ndarray, pred: np.ndarray, min_depth: float, max_depth: float,
+                   median_scaling: bool):
+    """Return ``(prediction, ratio)``: median-scaled to ``gt`` if asked, clipped to the range.
+
+    ``gt`` and ``pred`` are the valid pixels (1-D, metres); ``ratio`` is 1 without scaling.
+    """
     ratio = 1.0
     if median_scaling:
         med_pred = float(np.median(pred))
@@ -118,8 +128,7 @@ def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
             raise ValueError('median of the prediction over valid pixels is not positive')
         ratio = float(np.median(gt)) / med_pred
         pred = pred * ratio
-    pred = np.clip(pred, min_depth, max_depth)
-    return compute_depth_errors(gt, pred), ratio
+    return np.clip(pred, min_depth, max_depth), ratio
 
 
 @dataclass(frozen=True)

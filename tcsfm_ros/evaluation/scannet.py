@@ -16,7 +16,7 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from tcsfm_ros.evaluation.depth import compute_depth_errors
+from tcsfm_ros.evaluation.depth import compute_depth_errors, scale_and_clip
 from tcsfm_ros.evaluation.trajectory import rotation_angle
 
 #: ScanNet depth range used for evaluation (m).
@@ -68,14 +68,7 @@ def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
     pred = pred_depth[valid]
     if gt.size == 0:
         raise ValueError('no valid GT pixels')
-    ratio = 1.0
-    if median_scaling:
-        med_pred = float(np.median(pred))
-        if not med_pred > 0:
-            raise ValueError('median of the prediction over valid pixels is not positive')
-        ratio = float(np.median(gt)) / med_pred
-        pred = pred * ratio
-    pred = np.clip(pred, min_depth, max_depth)
+    pred, ratio = scale_and_clip(gt, pred, min_depth, max_depth, median_scaling)
     metrics = compute_depth_errors(gt, pred)
     metrics['si_log'] = scale_invariant_log_error(gt, pred)
     return metrics, ratio

@@ -10,13 +10,9 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.session import pose_covariance
 from tcsfm_ros.data.images import decode_compressed, decode_raw
 from tcsfm_ros.data.undistort import Undistorter
-
-# Covariance of a well-tracked frame (m^2 and rad^2 per frame) and its growth with the residual.
-BASE_POSITION_VARIANCE = 1e-4
-BASE_ROTATION_VARIANCE = 1e-5
-LOST_VARIANCE = 1e3
 
 
 def image_to_array(msg) -> np.ndarray:
@@ -70,21 +66,6 @@ def matrix_to_pose(transform: np.ndarray) -> Pose:
     q = rotation_to_quaternion(transform[:3, :3])
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
     return pose
-
-
-def pose_covariance(quality: float, lost_quality: float) -> Tuple[np.ndarray, bool]:
-    """Return the 6x6 pose covariance (row-major, 36 values) and whether tracking is lost.
-
-    Finite and non-zero always; it grows with the square of the photometric residual and is
-    large (but finite) when the residual is above ``lost_quality`` or unknown.
-    """
-    lost = not math.isfinite(quality) or quality > lost_quality
-    if lost:
-        diagonal = [LOST_VARIANCE] * 6
-    else:
-        growth = 1.0 + (quality / (0.1 * lost_quality)) ** 2
-        diagonal = [BASE_POSITION_VARIANCE * growth] * 3 + [BASE_ROTATION_VARIANCE * growth] * 3
-    return np.diag(diagonal).reshape(-1), lost
 
 
 def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,

@@ -12,6 +12,7 @@ import enum
 from typing import Any, Dict
 
 from tcsfm_ros.core.config import Config, ConfigError
+from tcsfm_ros.core.session import LOST_QUALITY
 
 CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input')
 
@@ -34,7 +35,7 @@ class NodeParameters:
     publish_points: bool = False
     points_decimation: int = 4
     diagnostics_period_s: float = 1.0
-    lost_quality: float = 0.3       # a residual above this counts as lost
+    lost_quality: float = LOST_QUALITY  # a residual above this counts as lost
 
     def validate(self):
         """Raise :class:`ConfigError` naming the first invalid parameter."""
