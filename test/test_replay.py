@@ -24,8 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
 from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
                     render_sequence, WIDTH)
 
-# The shared data pack sits next to the repository (shared/data/bags, see its README).
-KITTI_BAG = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'bags' / 'kitti06_0-50'
+from reference import shared_dir  # noqa: E402,I100
+
+KITTI_BAG = shared_dir() / 'data' / 'bags' / 'kitti06_0-50'
 TINY = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
                    egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
 FRAMES = 12
@@ -220,7 +221,6 @@ def test_config_overrides_and_default_model(tmp_path):
     assert segment_lengths(350.0) == [100.0, 200.0, 300.0]
 
 
-@pytest.mark.skipif(not KITTI_BAG.exists(), reason='shared KITTI 06 bag not present')
 def test_cli_replays_the_kitti_bag_end_to_end(tmp_path, capsys):
     checkpoint = tmp_path / 'tiny.pt'
     save_checkpoint(checkpoint, Config(model=TINY), *build_networks(TINY))
