@@ -39,10 +39,10 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 import torch
-import yaml
 
 from tcsfm_ros.core.checkpoint import load_checkpoint
-from tcsfm_ros.core.config import Config
+from tcsfm_ros.core.config import Config, ConfigError
+from tcsfm_ros.core.device import select_device as core_select_device
 from tcsfm_ros.core.session import (NON_FINITE, pose_covariance, REJECTED, SKIPPED,
                                     TrackingSession)
 from tcsfm_ros.core.tracker import Tracker
@@ -51,6 +51,7 @@ from tcsfm_ros.data.undistort import Undistorter
 from tcsfm_ros.evaluation import kitti_odometry
 from tcsfm_ros.evaluation.trajectory import (path_distances, quat_to_rot, read_kitti,
                                              rot_to_quat, write_kitti, write_tum)
+from tcsfm_ros.training.config import parse_overrides as parse_training_overrides
 
 #: What :func:`replay` writes into its output folder.
 OUTPUT_FILES = {
@@ -106,24 +107,23 @@ def find_default_model() -> Optional[Path]:
 
 def select_device(name: str) -> torch.device:
     """Resolve ``auto|cpu|cuda|cuda:N`` as the node does (CUDA requested but absent: error)."""
-    if name == 'auto':
-        return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
-    device = torch.device(name)
-    if device.type == 'cuda' and not torch.cuda.is_available():
-        raise ReplayError(f'device {name!r} requested but CUDA is not available')
-    return device
+    try:
+        return core_select_device(name)
+    except ValueError as error:
+        raise ReplayError(str(error)) from None
 
 
 def parse_overrides(items: Sequence[str]) -> Dict[str, Any]:
-    """Parse ``['egomotion.iterations=1', 'scale.mode=fixed']`` (values read as YAML)."""
-    overrides = {}
-    for item in items or ():
-        name, sep, text = item.partition('=')
-        if not sep or '.' not in name:
-            raise ReplayError(f'--set {item!r}: expected <section>.<field>=<value>')
-        value = yaml.safe_load(text) if text else ''
-        overrides[name.strip()] = tuple(value) if isinstance(value, list) else value
-    return overrides
+    """Parse ``['egomotion.iterations=1', 'scale.mode=fixed']`` (values read as YAML).
+
+    The training CLI's parser; lists become tuples (the config's vector fields).
+    """
+    try:
+        parsed = parse_training_overrides(items or ())
+    except ConfigError as error:
+        raise ReplayError(f'--set {error}') from None
+    return {name: tuple(value) if isinstance(value, list) else value
+            for name, value in parsed.items()}
 
 
 def node_config(checkpoint_config: Config, overrides: Optional[Dict[str, Any]] = None) -> Config:

@@ -31,6 +31,7 @@ import torch
 
 from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
+from tcsfm_ros.core.device import select_device as core_select_device
 from tcsfm_ros.core.session import NON_FINITE, REJECTED, SKIPPED, TrackingSession
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.ros import conversions
@@ -58,12 +59,10 @@ def shipped_model_dir() -> Optional[str]:
 
 def select_device(name: str) -> torch.device:
     """Resolve ``auto|cpu|cuda|cuda:N``; a CUDA request without CUDA is a startup error."""
-    if name == 'auto':
-        return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
-    device = torch.device(name)
-    if device.type == 'cuda' and not torch.cuda.is_available():
-        raise StartupError(f'device: {name!r} requested but CUDA is not available')
-    return device
+    try:
+        return core_select_device(name)
+    except ValueError as error:
+        raise StartupError(f'device: {error}') from None
 
 
 class _Counters:
