@@ -120,6 +120,18 @@ def save_checkpoint(path, config: Config, depth_network: nn.Module,
     payload = {'format': FORMAT, 'version': VERSION, 'config': config.to_dict(),
                'depth_state_dict': depth_state, 'egomotion_state_dict': egomotion_state,
                'metadata': metadata}
+    try:
+        save_atomically(payload, path)
+    except OSError as error:
+        raise CheckpointError(f'{path}: cannot write checkpoint: {error}') from error
+
+
+def save_atomically(payload: dict, path) -> None:
+    """``torch.save`` ``payload`` to ``path`` via a temp file in the same folder + ``os.replace``.
+
+    A crash or an interrupt never leaves a truncated file at ``path``; the temp file is removed
+    on any failure, and the error propagates.
+    """
     folder = os.path.dirname(os.path.abspath(path))
     temp = os.path.join(folder, f'.{os.path.basename(path)}.{uuid.uuid4().hex}.tmp')
     try:
@@ -128,12 +140,9 @@ def save_checkpoint(path, config: Config, depth_network: nn.Module,
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(temp, path)
-    except BaseException as error:
+    finally:
         if os.path.exists(temp):
             os.remove(temp)
-        if isinstance(error, OSError):
-            raise CheckpointError(f'{path}: cannot write checkpoint: {error}') from error
-        raise
 
 
 def load_checkpoint(path, preset: Optional[str] = None) -> Checkpoint:

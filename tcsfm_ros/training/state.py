@@ -8,14 +8,12 @@ validation loss -- lives in ``checkpoints/last_state.pt``, written after ``last.
 naming the step it belongs to, so a pair from different steps is refused.
 """
 
-import os
 from pathlib import Path
 from typing import Any, Dict, Optional
-import uuid
 
 import torch
 
-from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
+from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint, save_atomically
 
 STATE_FORMAT = 'tcsfm_ros.training_state'
 STATE_VERSION = 1
@@ -38,16 +36,7 @@ def save_state(path, step: int, optimiser: torch.optim.Optimizer,
                'best_val_loss': None if best_val_loss is None else float(best_val_loss),
                'best_step': None if best_step is None else int(best_step),
                'training_config': training_config}
-    temp = path.with_name(f'.{path.name}.{uuid.uuid4().hex}.tmp')
-    try:
-        with open(temp, 'xb') as handle:
-            torch.save(payload, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp, path)
-    finally:
-        if temp.exists():
-            temp.unlink()
+    save_atomically(payload, path)
 
 
 def load_resume(checkpoint_path):
