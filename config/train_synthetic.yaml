@@ -1,23 +1,27 @@
 # The shipped demo model: trained on CPU on the procedural synthetic driving world.
 # A delta on the defaults (tcsfm_ros/training/config.py, tcsfm_ros/core/config.py).
-# Narrow encoder at 64x192, 4-pass feedback-coupled egomotion, the paper loss, plus a short
-# supervised depth warm-up and a down-weighted supervised term kept through training (the
-# synthetic world has exact depth); everything else is self-supervised.
-#   tcsfm train --config config/train_synthetic.yaml --out out/train_synthetic
+# Narrow encoder at 64x192, 4-pass feedback-coupled egomotion, the paper loss, plus a
+# supervised warm-up on the synthetic world's exact depth and motion and down-weighted
+# supervised terms kept through training; everything else is self-supervised.
+#   tcsfm train --config config/train_synthetic.yaml --out out/train_synthetic --threads 1
+# The 1-iteration ablation model: the same with egomotion.iterations=1 (same steps).
+# Training seeds 0-7; the held-out set (config/heldout_synthetic.yaml) uses seeds >= 900.
 train:
   steps: 3000
   batch_size: 4
-  supervised_warmup_steps: 300
+  supervised_warmup_steps: 600
   supervised_warmup_weight: 1.0
+  supervised_warmup_pose_weight: 1.0
   log_every: 10
   image_every: 250
   val_every: 250
   checkpoint_every: 250
 data:
   source: synthetic
-  train_sequences: [0, 1, 2, 3, 4, 5]
+  train_sequences: [0, 1, 2, 3, 4, 5, 6, 7]
   val_sequences: [100]
-  frames: 100
+  frames: 200
+  moving_objects: 2
   num_workers: 0
 model:
   image_height: 64
@@ -29,3 +33,4 @@ egomotion:
 loss:
   preset: paper
   supervised_depth_weight: 0.05
+  supervised_pose_weight: 0.1

@@ -163,6 +163,9 @@ class LossConfig:
         pose_consistency_weight: weight of ``|xi_fwd + xi_inv|``.
         supervised_depth_weight: optional L1 on log depth against ground truth (0 = purely
             self-supervised; used only when a sample carries ground-truth depth).
+        supervised_pose_weight: optional L1 on the final forward and inverse egomotion against
+            ground-truth relative poses, in network output units (0 = purely self-supervised;
+            used only when a sample carries ground-truth poses).
 
     """
 
@@ -179,6 +182,7 @@ class LossConfig:
     inverse_min_pixels: int = 0
     pose_consistency_weight: float = 0.0
     supervised_depth_weight: float = 0.0
+    supervised_pose_weight: float = 0.0
 
     def __post_init__(self):
         """Validate every field."""

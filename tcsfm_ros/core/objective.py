@@ -21,7 +21,8 @@ from torch import nn
 from tcsfm_ros.core import losses
 from tcsfm_ros.core.config import LossConfig, ModelConfig
 from tcsfm_ros.core.coupling import (EgomotionEstimate, forward_inverse_egomotion,
-                                     source_T_target_from_vector)
+                                     source_T_target_from_vector, target_T_source_from_vector)
+from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.warp import inverse_warp, sample, WarpConvention
 from tcsfm_ros.core.networks.depth import disparity_to_depth
 
@@ -114,13 +115,33 @@ def _supervised_depth_term(depth: torch.Tensor, gt_depth: torch.Tensor) -> torch
     return losses.masked_mean(difference, valid)
 
 
+def supervised_pose_error(xi: torch.Tensor, gt_target_T_source: torch.Tensor,
+                          model: ModelConfig) -> torch.Tensor:
+    """Return the mean L1 pose error of ``xi ~ log(target_T_source)`` against ground truth.
+
+    Args:
+        xi: ``[B,6]`` egomotion estimate in ``model.parameterisation``.
+        gt_target_T_source: ``[B,4,4]`` ground truth, translation in model depth units.
+        model: parameterisation and output scales.
+
+    The residual ``log(pred^-1 gt)`` is measured in network output units (translation divided
+    by ``translation_scale``, rotation by ``rotation_scale``), so translation and rotation
+    weigh as the egomotion head's outputs do.
+    """
+    predicted = target_T_source_from_vector(xi, model.parameterisation)
+    residual = se3.log(se3.compose(se3.inverse(predicted), gt_target_T_source.to(xi.dtype)))
+    scale = xi.new_tensor([model.translation_scale] * 3 + [model.rotation_scale] * 3)
+    return (residual / scale).abs().mean()
+
+
 def self_supervised_objective(depth_network: nn.Module, egomotion_network: nn.Module,
                               target: torch.Tensor, sources: Sequence[torch.Tensor],
                               k: torch.Tensor, model: ModelConfig, cfg: LossConfig,
                               iterations: int,
                               network_target: Optional[torch.Tensor] = None,
                               network_sources: Optional[Sequence[torch.Tensor]] = None,
-                              gt_depth_target: Optional[torch.Tensor] = None
+                              gt_depth_target: Optional[torch.Tensor] = None,
+                              gt_target_T_sources: Optional[Sequence[torch.Tensor]] = None
                               ) -> ObjectiveOutput:
     """Compute the training loss for one batch of windows.
 
@@ -138,6 +159,9 @@ def self_supervised_objective(depth_network: nn.Module, egomotion_network: nn.Mo
         network_sources: likewise for the sources; default: ``sources``.
         gt_depth_target: optional ``[B,1,H,W]`` ground-truth depth (0 = none) for the
             supervised term, used only when ``cfg.supervised_depth_weight > 0``.
+        gt_target_T_sources: optional per source ``[B,4,4]`` ground-truth ``target_T_source``
+            (translation in model depth units) for the supervised pose term on the final
+            forward and inverse estimates, used only when ``cfg.supervised_pose_weight > 0``.
 
     """
     sources = list(sources)
@@ -184,5 +208,14 @@ def self_supervised_objective(depth_network: nn.Module, egomotion_network: nn.Mo
     if cfg.supervised_depth_weight > 0 and gt_depth_target is not None:
         terms['supervised_depth'] = cfg.supervised_depth_weight * _supervised_depth_term(
             depths[0], gt_depth_target)
+    if cfg.supervised_pose_weight > 0 and gt_target_T_sources is not None:
+        if len(gt_target_T_sources) != len(sources):
+            raise ValueError(f'{len(gt_target_T_sources)} ground-truth poses for '
+                             f'{len(sources)} sources')
+        errors = []
+        for f, i, gt in zip(forward, inverse, gt_target_T_sources):
+            errors.append(supervised_pose_error(f.xi, gt, model))
+            errors.append(supervised_pose_error(i.xi, se3.inverse(gt), model))
+        terms['supervised_pose'] = cfg.supervised_pose_weight * torch.stack(errors).mean()
     total = torch.stack(list(terms.values())).sum()
     return ObjectiveOutput(total, terms, forward, inverse, sigmas[0], depths[0])

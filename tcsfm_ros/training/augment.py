@@ -33,6 +33,8 @@ class Augmented(NamedTuple):
         depth: ``[B,1,H,W]`` ground truth matching ``images``, or None.
         flipped: ``[B]`` bool.
         jittered: ``[B]`` bool.
+        poses: ``[B,T,4,4]`` ``world_T_camera`` matching ``images`` (mirrored where flipped),
+            or None.
 
     """
 
@@ -42,6 +44,7 @@ class Augmented(NamedTuple):
     depth: Optional[torch.Tensor]
     flipped: torch.Tensor
     jittered: torch.Tensor
+    poses: Optional[torch.Tensor] = None
 
 
 def flip_intrinsics(k: torch.Tensor, width: int) -> torch.Tensor:
@@ -49,6 +52,17 @@ def flip_intrinsics(k: torch.Tensor, width: int) -> torch.Tensor:
     out = k.clone()
     out[..., 0, 2] = (width - 1) - k[..., 0, 2]
     return out
+
+
+def mirror_poses(poses: torch.Tensor) -> torch.Tensor:
+    """Return camera poses ``[...,4,4]`` of the mirrored world seen in flipped images.
+
+    Flipping the image mirrors camera x; conjugating every pose by ``M = diag(-1, 1, 1, 1)``
+    mirrors the world the same way, so relative motions become ``M T M`` (x translation and the
+    rotations about y and z change sign).
+    """
+    mirror = torch.diag(poses.new_tensor([-1.0, 1.0, 1.0, 1.0]))
+    return mirror @ poses @ mirror
 
 
 def horizontal_flip(images: torch.Tensor, k: torch.Tensor, depth: Optional[torch.Tensor],
@@ -108,8 +122,12 @@ def colour_jitter(images: torch.Tensor, brightness: torch.Tensor, contrast: torc
 def augment(images: torch.Tensor, k: torch.Tensor, depth: Optional[torch.Tensor],
             generator: torch.Generator, flip_probability: float = 0.5,
             jitter_probability: float = 0.5, brightness: float = 0.2, contrast: float = 0.2,
-            saturation: float = 0.2, hue: float = 0.1) -> Augmented:
+            saturation: float = 0.2, hue: float = 0.1,
+            poses: Optional[torch.Tensor] = None) -> Augmented:
     """Draw and apply a flip and a colour jitter per window of ``images`` ``[B,T,3,H,W]``.
+
+    ``poses`` (``[B,T,4,4]`` ``world_T_camera``, optional) are mirrored with the flipped
+    samples (:func:`mirror_poses`).
 
     The draws are made on the CPU from ``generator`` in a fixed order (flip, jitter, the four
     factors), whatever the device of the tensors.
@@ -128,10 +146,12 @@ def augment(images: torch.Tensor, k: torch.Tensor, depth: Optional[torch.Tensor]
                     torch.zeros(batch))
     flipped_d = flipped.to(device)
     images, k, depth = horizontal_flip(images, k, depth, flipped_d)
+    if poses is not None:
+        poses = torch.where(flipped_d.view(-1, 1, 1, 1), mirror_poses(poses), poses)
     network_images = images
     if bool(jittered.any()):
         jittered_images = colour_jitter(images, b.to(images), c.to(images), s.to(images),
                                         h.to(images))
         network_images = torch.where(jittered.to(device).view(-1, 1, 1, 1, 1), jittered_images,
                                      images)
-    return Augmented(images, network_images, k, depth, flipped_d, jittered.to(device))
+    return Augmented(images, network_images, k, depth, flipped_d, jittered.to(device), poses)

@@ -68,7 +68,9 @@ class TrainSettings:
         supervised_warmup_steps: for the first this many steps the supervised depth term
             uses ``supervised_warmup_weight`` instead of ``loss.supervised_depth_weight``
             (needs data with ground-truth depth; 0 = no warm-up).
-        supervised_warmup_weight: the supervised weight during the warm-up.
+        supervised_warmup_weight: the supervised depth weight during the warm-up.
+        supervised_warmup_pose_weight: the supervised pose weight during the warm-up (replaces
+            ``loss.supervised_pose_weight`` there; needs ground-truth poses).
         log_every: scalars (loss terms, learning rates, speed) every this many steps.
         image_every: image panels (depth, warped source, masks) every this many steps
             (0 = never).
@@ -105,6 +107,7 @@ class TrainSettings:
     hue: float = 0.1
     supervised_warmup_steps: int = 0
     supervised_warmup_weight: float = 1.0
+    supervised_warmup_pose_weight: float = 0.0
     log_every: int = 10
     image_every: int = 200
     val_every: int = 500
@@ -154,7 +157,8 @@ class TrainSettings:
                      value)
         _require(_is_number(self.hue) and 0 <= self.hue <= 0.5, f'{s}.hue',
                  'must be in [0, 0.5]', self.hue)
-        for name in ('grad_clip_norm', 'supervised_warmup_weight'):
+        for name in ('grad_clip_norm', 'supervised_warmup_weight',
+                     'supervised_warmup_pose_weight'):
             value = getattr(self, name)
             _require(_is_number(value) and 0 <= value < float('inf'), f'{s}.{name}',
                      'must be a finite number >= 0', value)
@@ -184,6 +188,7 @@ class DataSettings:
             An empty ``val_sequences`` disables validation (and ``best.pt``).
         camera: KITTI odometry camera (0/1 gray, 2/3 colour).
         frames: frames per synthetic sequence.
+        moving_objects: independently moving cars per synthetic sequence (0: none).
         max_frames: use at most the first this many frames of every sequence (0 = all).
         intrinsics_file: per-folder intrinsics file name (``folder`` source).
         window: frames per window (3: target in the middle, as the paper).
@@ -198,6 +203,7 @@ class DataSettings:
     val_sequences: Tuple = ('09',)
     camera: int = 2
     frames: int = 200
+    moving_objects: int = 0
     max_frames: int = 0
     intrinsics_file: str = 'intrinsics.yaml'
     window: int = 3
@@ -234,6 +240,8 @@ class DataSettings:
                  'must be 0, 1, 2 or 3', self.camera)
         _require(_is_int(self.frames) and self.frames >= 3, f'{s}.frames',
                  'must be an integer >= 3', self.frames)
+        _require(_is_int(self.moving_objects) and self.moving_objects >= 0,
+                 f'{s}.moving_objects', 'must be an integer >= 0', self.moving_objects)
         _require(_is_int(self.max_frames) and self.max_frames >= 0, f'{s}.max_frames',
                  'must be an integer >= 0', self.max_frames)
         _require(isinstance(self.intrinsics_file, str) and self.intrinsics_file,

@@ -32,11 +32,12 @@ class SyntheticSource(FrameSource):
     has_poses = True
     has_depth = True
 
-    def __init__(self, seed: int, frames: int, width: int, height: int):
+    def __init__(self, seed: int, frames: int, width: int, height: int,
+                 moving_objects: int = 0):
         from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
         self.seed = int(seed)
-        self.sequence = SyntheticSequence(self.seed, SyntheticConfig(frames=frames, width=width,
-                                                                     height=height))
+        self.sequence = SyntheticSequence(self.seed, SyntheticConfig(
+            frames=frames, width=width, height=height, moving_objects=moving_objects))
         self._cache: Dict[int, Frame] = {}
 
     def __len__(self) -> int:
@@ -81,7 +82,7 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
         if data.source == 'synthetic':
             frames = data.frames if not data.max_frames else min(data.frames, data.max_frames)
             source = SyntheticSource(int(sequence), frames, model.image_width,
-                                     model.image_height)
+                                     model.image_height, data.moving_objects)
         elif data.source == 'kitti_odometry':
             from tcsfm_ros.data.kitti import KittiOdometrySequence
             _require_root(data)
@@ -126,13 +127,23 @@ def build_windows(data: DataSettings, config: Config, sequences) -> Optional[Dat
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
 
 
+def _all_sources(dataset: Dataset, flag: str) -> bool:
+    """Return True when every frame source under ``dataset`` has ``flag`` set."""
+    if isinstance(dataset, ConcatDataset):
+        return all(_all_sources(d, flag) for d in dataset.datasets)
+    if isinstance(dataset, Subset):
+        return _all_sources(dataset.dataset, flag)
+    return bool(getattr(dataset.source, flag))
+
+
+def has_poses(dataset: Dataset) -> bool:
+    """Return True when the windows carry ground-truth poses."""
+    return _all_sources(dataset, 'has_poses')
+
+
 def has_depth(dataset: Dataset) -> bool:
     """Return True when the windows carry ground-truth depth."""
-    if isinstance(dataset, ConcatDataset):
-        return all(has_depth(d) for d in dataset.datasets)
-    if isinstance(dataset, Subset):
-        return has_depth(dataset.dataset)
-    return bool(dataset.source.has_depth)
+    return _all_sources(dataset, 'has_depth')
 
 
 class ResumableSampler(DistributedSampler):
@@ -191,6 +202,7 @@ def collate(samples: List[dict]) -> dict:
            'intrinsics': torch.stack([s['intrinsics'] for s in samples]),
            'target_index': samples[0]['target_index'],
            'name': [s['name'] for s in samples]}
-    if 'depth' in samples[0]:
-        out['depth'] = torch.stack([s['depth'] for s in samples])
+    for key in ('depth', 'poses'):
+        if key in samples[0]:
+            out[key] = torch.stack([s[key] for s in samples])
     return out

@@ -30,6 +30,7 @@ import yaml
 
 from tcsfm_ros.core.checkpoint import build_networks, load_checkpoint, save_checkpoint
 from tcsfm_ros.core.config import ConfigError, LossConfig
+from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.networks.depth import disparity_to_depth
 from tcsfm_ros.core.objective import self_supervised_objective
 from tcsfm_ros.training import data as training_data
@@ -135,6 +136,11 @@ def build_data(config: TrainingConfig, context: DistributedContext) -> DataBundl
         if train.supervised_warmup_steps > 0:
             raise ConfigError(f'train.supervised_warmup_steps: the {data.source} source has no '
                               'ground-truth depth for a supervised warm-up')
+    if not training_data.has_poses(train_set) and (
+            config.core.loss.supervised_pose_weight > 0
+            or train.supervised_warmup_pose_weight > 0):
+        raise ConfigError(f'loss.supervised_pose_weight: the {data.source} source has no '
+                          'ground-truth poses for the supervised pose term')
     pin = context.device.type == 'cuda'
     loader, sampler, steps_per_epoch = training_data.build_train_loader(
         train_set, train.batch_size, data.num_workers, context.rank, context.world_size,
@@ -158,8 +164,9 @@ def loss_config_at(step: int, config: TrainingConfig) -> LossConfig:
     """Return the loss of 0-based ``step``: the supervised warm-up weight for early steps."""
     loss = config.core.loss
     if step < config.train.supervised_warmup_steps:
-        return dataclasses.replace(loss, supervised_depth_weight=config.train
-                                   .supervised_warmup_weight)
+        return dataclasses.replace(
+            loss, supervised_depth_weight=config.train.supervised_warmup_weight,
+            supervised_pose_weight=config.train.supervised_warmup_pose_weight)
     return loss
 
 
@@ -200,7 +207,8 @@ class ObjectiveModule(nn.Module):
 
     def forward(self, images: torch.Tensor, network_images: torch.Tensor, k: torch.Tensor,
                 target_index: int, gt_depth: Optional[torch.Tensor],
-                loss: LossConfig) -> Dict[str, object]:
+                loss: LossConfig,
+                gt_poses: Optional[List[torch.Tensor]] = None) -> Dict[str, object]:
         """Compute the objective of ``images`` ``[B,T,3,H,W]`` (target at ``target_index``).
 
         Returns a dict: ``total`` (scalar), ``terms`` (name -> scalar), ``xi`` (``[B,6]``
@@ -216,7 +224,7 @@ class ObjectiveModule(nn.Module):
                 images[:, target_index], [images[:, i] for i in views], k, self.model, loss,
                 self.iterations, network_target=network_images[:, target_index],
                 network_sources=[network_images[:, i] for i in views],
-                gt_depth_target=gt_depth)
+                gt_depth_target=gt_depth, gt_target_T_sources=gt_poses)
         return {'total': out.total, 'terms': out.terms, 'xi': out.forward[0].xi,
                 'depth': out.depth_target}
 
@@ -240,27 +248,47 @@ def prepare_batch(batch: dict, config: TrainingConfig, device: torch.device, ste
                   rank: int, augmentation: bool = True) -> Augmented:
     """Move a batch to ``device`` and augment it (flip + colour jitter) when asked.
 
-    Ground-truth depth is converted from metres to the model's unit.
+    Ground-truth depth and pose translations are converted from metres to the model's unit.
     """
     images = batch['images'].to(device, non_blocking=True)
     k = batch['intrinsics'].to(device, non_blocking=True)
     depth = batch.get('depth')
     if depth is not None:
         depth = depth.to(device, non_blocking=True) / config.core.model.depth_unit_m
+    poses = batch.get('poses')
+    if poses is not None:
+        poses = poses.to(device=device, dtype=images.dtype).clone()
+        poses[..., :3, 3] /= config.core.model.depth_unit_m
     if not augmentation:
         none = torch.zeros(images.shape[0], dtype=torch.bool, device=device)
-        return Augmented(images, images, k, depth, none, none)
+        return Augmented(images, images, k, depth, none, none, poses)
     t = config.train
     return augment(images, k, depth, _generator(t.seed, rank, step), t.flip_probability,
-                   t.jitter_probability, t.brightness, t.contrast, t.saturation, t.hue)
+                   t.jitter_probability, t.brightness, t.contrast, t.saturation, t.hue,
+                   poses=poses)
+
+
+def relative_poses(poses: torch.Tensor, target_index: int) -> List[torch.Tensor]:
+    """Return per source view (window order, target skipped) ``[B,4,4]`` ``target_T_source``.
+
+    Args:
+        poses: ``[B,T,4,4]`` ``world_T_camera`` of the window.
+        target_index: the target view.
+
+    """
+    world_T_target = poses[:, target_index]
+    return [se3.compose(se3.inverse(world_T_target), poses[:, i])
+            for i in range(poses.shape[1]) if i != target_index]
 
 
 def compute_outputs(objective: nn.Module, batch: Augmented, target_index: int,
                     loss: LossConfig) -> Dict[str, object]:
     """Run the objective (a :class:`ObjectiveModule`, possibly DDP-wrapped) on a batch."""
     gt = batch.depth if loss.supervised_depth_weight > 0 else None
+    gt_poses = (relative_poses(batch.poses, target_index)
+                if loss.supervised_pose_weight > 0 and batch.poses is not None else None)
     return objective(batch.images, batch.network_images, batch.intrinsics, target_index, gt,
-                     loss)
+                     loss, gt_poses)
 
 
 def optimisation_step(total: torch.Tensor, optimiser: torch.optim.Optimizer,
@@ -320,7 +348,8 @@ def _term_names(loss: LossConfig) -> List[str]:
                          ('smoothness', loss.smoothness_weight),
                          ('geometric', loss.geometric_weight),
                          ('pose_consistency', loss.pose_consistency_weight),
-                         ('supervised_depth', loss.supervised_depth_weight)):
+                         ('supervised_depth', loss.supervised_depth_weight),
+                         ('supervised_pose', loss.supervised_pose_weight)):
         if weight > 0:
             names.append(name)
     return names
@@ -491,7 +520,8 @@ def _train(config: TrainingConfig, out: Path, resume, progress: bool, stop_at: O
                           'lr_egomotion': optimiser.param_groups[1]['lr'],
                           'lr_factor': factor, 'steps_per_second': 1.0 / max(elapsed, 1e-9),
                           'windows_per_second': windows_per_step / max(elapsed, 1e-9),
-                          'supervised_weight': loss_cfg.supervised_depth_weight}
+                          'supervised_weight': loss_cfg.supervised_depth_weight,
+                          'supervised_pose_weight': loss_cfg.supervised_pose_weight}
                 values.update({k: float(v.detach()) for k, v in out_step['terms'].items()})
                 logger.scalars(done, 'train', values)
             if logger is not None and train_cfg.image_every and done % train_cfg.image_every == 0:

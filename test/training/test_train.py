@@ -206,3 +206,96 @@ def test_cli_trains_and_reports(tmp_path, capsys):
     status = train_cli.main(['--config', str(config_path), '--out', str(out), 'train.stepz=2'])
     assert status == 2
     assert 'train.stepz' in capsys.readouterr().err
+
+
+def _random_motion(generator: torch.Generator, batch: int) -> torch.Tensor:
+    from tcsfm_ros.core.geometry import se3
+    xi = torch.randn(batch, 6, generator=generator, dtype=torch.float64)
+    xi[:, :3] *= 0.8
+    xi[:, 3:] *= 0.05
+    return se3.exp(xi)
+
+
+def test_mirrored_poses_move_mirrored_points_to_flipped_pixels():
+    from tcsfm_ros.core.geometry import se3
+    from tcsfm_ros.training.augment import flip_intrinsics, mirror_poses
+    width = 192
+    k = Intrinsics(100.0, 100.0, 90.3, 30.0, width, 64).matrix().to(torch.float64)
+    k_flip = flip_intrinsics(k, width)
+    generator = torch.Generator().manual_seed(0)
+    target_T_source = _random_motion(generator, 5)
+    points = torch.randn(5, 7, 3, generator=generator, dtype=torch.float64)
+    points[..., 2] = points[..., 2].abs() * 3 + 8
+
+    def pixels(kk, transform, p):
+        q = se3.transform_points(transform, p) @ kk.T
+        return q[..., :2] / q[..., 2:]
+    mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    seen = pixels(k, target_T_source, points)
+    seen_flipped = pixels(k_flip, mirror_poses(target_T_source), points * mirror)
+    assert torch.allclose(seen_flipped[..., 0], (width - 1) - seen[..., 0], atol=1e-9)
+    assert torch.allclose(seen_flipped[..., 1], seen[..., 1], atol=1e-9)
+    # Mirroring the absolute poses mirrors the relative motion the same way.
+    world_T_a, world_T_b = _random_motion(generator, 5), _random_motion(generator, 5)
+    relative = se3.compose(se3.inverse(world_T_a), world_T_b)
+    mirrored = se3.compose(se3.inverse(mirror_poses(world_T_a)), mirror_poses(world_T_b))
+    assert torch.allclose(mirrored, mirror_poses(relative), atol=1e-12)
+
+
+@pytest.mark.parametrize('parameterisation', ['se3_exp', 'euler_additive'])
+def test_supervised_pose_error_known_answers(parameterisation):
+    from tcsfm_ros.core.config import ModelConfig
+    from tcsfm_ros.core.coupling import target_T_source_from_vector
+    from tcsfm_ros.core.geometry import se3
+    from tcsfm_ros.core.objective import supervised_pose_error
+    model = ModelConfig(parameterisation=parameterisation)
+    xi = torch.tensor([[0.1, -0.05, 0.9, 0.01, -0.02, 0.005]], dtype=torch.float64)
+    truth = target_T_source_from_vector(xi, parameterisation)
+    assert float(supervised_pose_error(xi, truth, model)) < 1e-9
+    # 0.3 m too short along z: one output unit in one of six components.
+    shifted = truth.clone()
+    shifted[:, :3, 3] += truth[:, :3, :3] @ torch.tensor([0.0, 0.0, 0.3], dtype=torch.float64)
+    assert float(supervised_pose_error(xi, shifted, model)) == pytest.approx(
+        0.3 / model.translation_scale / 6, rel=1e-6)
+    # A 0.02 rad yaw error: two rotation units (rotation_scale 0.01) in one component.
+    turned = se3.compose(truth, se3.exp(torch.tensor([[0, 0, 0, 0, 0.02, 0]],
+                                                     dtype=torch.float64)))
+    assert float(supervised_pose_error(xi, turned, model)) == pytest.approx(
+        0.02 / model.rotation_scale / 6, rel=1e-6)
+
+
+def test_supervised_pose_warmup_and_missing_poses():
+    from tcsfm_ros.training.trainer import relative_poses
+    from tcsfm_ros.core.geometry import se3
+    config = tiny_config(**{'train.supervised_warmup_steps': 3,
+                            'train.supervised_warmup_pose_weight': 1.5,
+                            'loss.supervised_pose_weight': 0.1})
+    assert loss_config_at(2, config).supervised_pose_weight == 1.5
+    assert loss_config_at(3, config).supervised_pose_weight == 0.1
+    generator = torch.Generator().manual_seed(1)
+    poses = torch.stack([_random_motion(generator, 2) for _ in range(3)], dim=1)  # [2,3,4,4]
+    relative = relative_poses(poses, 1)
+    assert len(relative) == 2
+    for source, rel in zip((0, 2), relative):
+        assert torch.allclose(se3.compose(poses[:, 1], rel), poses[:, source], atol=1e-12)
+
+
+def test_batches_carry_poses_into_the_supervised_pose_term():
+    from tcsfm_ros.training.distributed import DistributedContext
+    from tcsfm_ros.training.trainer import (build_data, build_training_networks,
+                                            compute_outputs, ObjectiveModule, prepare_batch)
+    config = tiny_config(**{'loss.supervised_pose_weight': 0.5})
+    context = DistributedContext(0, 1, 0, torch.device('cpu'), False)
+    data = build_data(config, context)
+    raw = next(iter(data.train_loader))
+    assert raw['poses'].shape == (2, 3, 4, 4)
+    batch = prepare_batch(raw, config, context.device, 0, 0)
+    depth, egomotion = build_training_networks(config, context.device)
+    objective = ObjectiveModule(depth, egomotion, config)
+    out = compute_outputs(objective, batch, raw['target_index'], config.core.loss)
+    assert float(out['terms']['supervised_pose'].detach()) > 0
+    out['terms']['supervised_pose'].backward()
+    assert egomotion.parameters().__next__().grad is not None
+    # Without the weight the term is absent.
+    plain = compute_outputs(objective, batch, raw['target_index'], tiny_config().core.loss)
+    assert 'supervised_pose' not in plain['terms']
