@@ -26,13 +26,11 @@ bag with the node's topics stamped as the input, depth previews, a trajectory pl
 
 from collections import deque
 from dataclasses import dataclass, field
-import glob
 import json
 import math
 import os
 from pathlib import Path
 import shutil
-import sys
 import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
@@ -43,7 +41,7 @@ import torch
 from tcsfm_ros.core.checkpoint import load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.device import select_device as core_select_device
-from tcsfm_ros.core.session import (NON_FINITE, pose_covariance, REJECTED, SKIPPED,
+from tcsfm_ros.core.session import (FAILED, NON_FINITE, pose_covariance, REJECTED, SKIPPED,
                                     TrackingSession)
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, FrameError, PoseSample
@@ -51,6 +49,7 @@ from tcsfm_ros.data.undistort import Undistorter
 from tcsfm_ros.evaluation import kitti_odometry
 from tcsfm_ros.evaluation.trajectory import (path_distances, quat_to_rot, read_kitti,
                                              rot_to_quat, write_kitti, write_tum)
+from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 from tcsfm_ros.training.config import parse_overrides as parse_training_overrides
 
 #: What :func:`replay` writes into its output folder.
@@ -84,25 +83,8 @@ class ReplayError(RuntimeError):
 # --- model, device, config ----------------------------------------------------------------------
 
 def find_default_model() -> Optional[Path]:
-    """Return the shipped model, if one exists: the one place that decides the default.
-
-    Looks for ``*.pt`` in the installed ``share/tcsfm_ros/models`` (ament index, then the
-    Python prefix) and in the source checkout's ``models/``; the first name in sorted order
-    wins. None while no model ships.
-    """
-    folders = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        folders.append(Path(get_package_share_directory('tcsfm_ros')) / 'models')
-    except Exception:  # noqa: B902 - absent from the wheels, or the package is not indexed
-        pass
-    folders.append(Path(sys.prefix) / 'share' / 'tcsfm_ros' / 'models')
-    folders.append(Path(__file__).resolve().parent.parent / 'models')
-    for folder in folders:
-        found = sorted(glob.glob(str(folder / '*.pt')))
-        if found:
-            return Path(found[0])
-    return None
+    """Return the shipped model, or None (:func:`tcsfm_ros.shipped_model.find_shipped_model`)."""
+    return find_shipped_model()
 
 
 def select_device(name: str) -> torch.device:
@@ -505,8 +487,7 @@ def replay(bag, out, *, image_topic: Optional[str] = None, info_topic: Optional[
     if networks is None:
         model_path = Path(model) if model is not None else find_default_model()
         if model_path is None:
-            raise ReplayError('no model: pass --model PATH (no shipped model was found in '
-                              'models/ or share/tcsfm_ros/models)')
+            raise ReplayError(f'{no_model_message()}: pass --model PATH')
         checkpoint = load_checkpoint(model_path, preset)
         config = node_config(checkpoint.config, overrides)
         networks = checkpoint.networks('cpu')
@@ -621,9 +602,9 @@ def _run(reader, out, image_topic, info_topic, gt_poses, gt_topic, gt_parent, gt
             if step.restarted:
                 restarts.append({'index': record.index, 'stamp_ns': record.stamp_ns,
                                  'reason': step.restarted})
-            if step.status == REJECTED:
+            if step.status in (REJECTED, FAILED):
                 frame_ids.pop(record.stamp_ns, None)
-                record.status, record.reason = 'gap', f'frame rejected: {step.reason}'
+                record.status, record.reason = 'gap', f'frame {step.status}: {step.reason}'
             elif step.status == SKIPPED:
                 record.reason = step.reason
             else:

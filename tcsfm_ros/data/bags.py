@@ -829,6 +829,7 @@ def write_bag(path, frames: Iterable[CameraFrame], poses: Iterable[PoseSample] =
             it agrees with ``intrinsics``, else plumb_bob with D = 0, R = I, P = [K | 0]).
             Images are written raw in their ``encoding`` (``mono8``, ``mono16`` little
             endian, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``) with ``step = width * bpp``.
+            Each frame's CameraInfo is written just before its image (same stamp).
         poses: ground truth; written in stamp order, interleaved with the frames.
         image_topic: Image topic.
         info_topic: CameraInfo topic.
@@ -912,10 +913,6 @@ def _write(writer, store, frames, poses, image_topic, info_topic, gt_topic, fram
                 int(poses[pose_index].stamp_ns))
             pose_index += 1
         frame_name = frame.frame_id or frame_id
-        image_msg = types[IMAGE_MSGTYPE](
-            header=header(stamp, frame_name), height=height, width=width, encoding=encoding,
-            is_bigendian=0, step=step, data=data)
-        put(image_topic, IMAGE_MSGTYPE, image_msg, stamp)
         roi = types['sensor_msgs/msg/RegionOfInterest'](x_offset=0, y_offset=0, height=0,
                                                         width=0, do_rectify=False)
         info_msg = types[CAMERA_INFO_MSGTYPE](
@@ -926,7 +923,13 @@ def _write(writer, store, frames, poses, image_topic, info_topic, gt_topic, fram
             r=np.asarray(info.r, dtype=np.float64).reshape(9),
             p=np.asarray(info.p, dtype=np.float64).reshape(12), binning_x=0, binning_y=0,
             roi=roi)
+        # CameraInfo before its image: a live subscriber (tcsfm play into vo_node) then has
+        # the camera model when the first image arrives.
         put(info_topic, CAMERA_INFO_MSGTYPE, info_msg, stamp)
+        image_msg = types[IMAGE_MSGTYPE](
+            header=header(stamp, frame_name), height=height, width=width, encoding=encoding,
+            is_bigendian=0, step=step, data=data)
+        put(image_topic, IMAGE_MSGTYPE, image_msg, stamp)
         count += 1
     for pose in poses[pose_index:]:
         put(gt_topic, gt_msgtype, _pose_msg(types, header, pose, gt_msgtype),

@@ -8,8 +8,6 @@ The image callback only converts and enqueues; a worker thread runs
 """
 
 from collections import deque
-import glob
-import os
 import signal
 import sys
 import threading
@@ -36,6 +34,7 @@ from tcsfm_ros.core.session import NON_FINITE, REJECTED, SKIPPED, TrackingSessio
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.params import build_config, build_node_parameters, default_parameters
+from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
 try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
     from tf2_ros import TransformBroadcaster
@@ -43,18 +42,12 @@ except ImportError:  # pragma: no cover - depends on the installation
     TransformBroadcaster = None
 
 
+#: Images an ``all``-mode node holds while no CameraInfo has arrived (``latest``: queue.size).
+WAITING_FOR_CAMERA_INFO = 100
+
+
 class StartupError(RuntimeError):
     """The node cannot start; the message says which parameter or file is at fault."""
-
-
-def shipped_model_dir() -> Optional[str]:
-    """Return the installed ``share/tcsfm_ros/models`` folder (ament index or Python prefix)."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return os.path.join(get_package_share_directory('tcsfm_ros'), 'models')
-    except Exception:  # noqa: B902 - ament_index is absent from the wheels or not indexed
-        candidate = os.path.join(sys.prefix, 'share', 'tcsfm_ros', 'models')
-        return candidate if os.path.isdir(candidate) else None
 
 
 def select_device(name: str) -> torch.device:
@@ -107,6 +100,10 @@ class VoNode(Node):
             qos = qos_profile_sensor_data
         self._camera_model = None
         self._camera_info_key = None
+        # Images received before any CameraInfo (callbacks share the node's mutually
+        # exclusive default group, so this needs no lock).
+        self._waiting = deque(maxlen=WAITING_FOR_CAMERA_INFO if self.params.queue_mode == 'all'
+                              else self.params.queue_size)
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, qos)
         if self.params.image_transport == 'compressed':
             self.create_subscription(CompressedImage, 'image/compressed', self._on_image, qos)
@@ -147,12 +144,10 @@ class VoNode(Node):
     def _load_model(self):
         path = self.params.model_path
         if not path:
-            folder = shipped_model_dir()
-            found = sorted(glob.glob(os.path.join(folder, '*.pt'))) if folder else []
-            if not found:
-                raise StartupError('model_path: not set, and no shipped model was found in '
-                                   f'{folder or "share/tcsfm_ros/models"}')
-            path = found[0]
+            found = find_shipped_model()
+            if found is None:
+                raise StartupError(f'model_path: not set, and {no_model_message()}')
+            path = str(found)
         checkpoint = load_checkpoint(path, self.params.model_preset or None)
         self.get_logger().info(f'model {path} ({checkpoint.metadata.get("source_format")})')
         return checkpoint.networks('cpu'), checkpoint.config
@@ -169,16 +164,24 @@ class VoNode(Node):
         except ValueError as error:
             self._counters.last_problem = f'camera_info rejected: {error}'
             self.get_logger().warn(self._counters.last_problem, throttle_duration_sec=5.0)
+            return
+        while self._waiting:  # images that arrived before the first CameraInfo, in order
+            self._accept_image(*self._waiting.popleft())
 
     def _on_image(self, msg):
         self._counters.received += 1
-        received = time.monotonic()
+        self._accept_image(msg, time.monotonic())
+
+    def _accept_image(self, msg, received):
         camera = self._camera_model
-        if camera is None:
-            self._counters.rejected += 1
+        if camera is None:  # hold it (bounded) until the first CameraInfo arrives
+            if len(self._waiting) == self._waiting.maxlen:
+                self._counters.dropped += 1
+            self._waiting.append((msg, received))
             self._counters.last_problem = 'no camera_info received yet'
-            self.get_logger().warn('image dropped: no camera_info received yet on '
-                                   f'{self.resolve_topic_name("camera_info")}',
+            self.get_logger().warn(f'image held: no camera_info received yet on '
+                                   f'{self.resolve_topic_name("camera_info")} (keeping the '
+                                   f'last {self._waiting.maxlen} images until it arrives)',
                                    throttle_duration_sec=5.0)
             return
         try:

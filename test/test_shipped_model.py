@@ -1,0 +1,31 @@
+"""One shipped-model lookup for vo_node, tcsfm replay and tcsfm demo."""
+
+from pathlib import Path
+
+from tcsfm_ros import replay
+from tcsfm_ros.shipped_model import (find_shipped_model, no_model_message, shipped_model_dirs,
+                                     SHIPPED_MODEL_NAME)
+
+
+def test_the_named_model_wins_then_the_first_sorted_checkpoint(tmp_path):
+    empty, other, shipped = tmp_path / 'empty', tmp_path / 'other', tmp_path / 'shipped'
+    for folder in (empty, other, shipped):
+        folder.mkdir()
+    assert find_shipped_model([empty]) is None
+    (other / 'b.pt').write_bytes(b'')
+    (other / 'a.pt').write_bytes(b'')
+    (other / 'notes.txt').write_text('not a model')
+    assert find_shipped_model([empty, other]) == other / 'a.pt'
+    (shipped / 'a.pt').write_bytes(b'')
+    (shipped / SHIPPED_MODEL_NAME).write_bytes(b'')
+    assert find_shipped_model([shipped, other]) == shipped / SHIPPED_MODEL_NAME
+    # The first folder holding any checkpoint decides.
+    assert find_shipped_model([other, shipped]) == other / 'a.pt'
+
+
+def test_folders_include_the_checkout_and_replay_uses_the_same_lookup():
+    folders = shipped_model_dirs()
+    checkout = Path(__file__).resolve().parent.parent / 'models'
+    assert checkout in folders and len(set(folders)) == len(folders)
+    assert replay.find_default_model() == find_shipped_model()
+    assert SHIPPED_MODEL_NAME in no_model_message() and str(checkout) in no_model_message()
