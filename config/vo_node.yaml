@@ -24,6 +24,7 @@
       decimation: 4
     diagnostics:
       period_s: 1.0
+      stall_s: 10.0             # a frame in hand longer than this is reported as a stall
     lost_quality: 0.3           # photometric residual above which tracking counts as lost
     egomotion:
       iterations: 4             # feedback-coupled passes
@@ -48,3 +49,4 @@
     input:
       stride: 1                 # process every k-th frame
       crop: false               # crop to the network's aspect ratio instead of squashing
+      max_gap_s: 5.0            # a stamp jump forward beyond this restarts tracking (0: never)

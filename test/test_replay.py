@@ -171,7 +171,7 @@ def test_stamp_going_back_restarts_and_keeps_the_pose_continuous(sequence):
     # The bag loops: stamps go back, the camera continues (frames 6.. of the drive).
     steps += [session.track(_stamp(i - 6), images[i], INTRINSICS) for i in range(6, 9)]
     assert all(s.status == TRACKED for s in steps)
-    assert steps[6].restarted == 'stamp went back' and session.restarts == 1
+    assert steps[6].restarted.startswith('stamp went back') and session.restarts == 1
     assert steps[6].previous_odom_T_base is None
     assert np.abs(steps[6].odom_T_base - steps[5].odom_T_base).max() < 1e-12
     step = steps[7].odom_T_base[:3, 3] - steps[6].odom_T_base[:3, 3]

@@ -294,16 +294,23 @@ class InputConfig:
     Attributes:
         stride: process every ``stride``-th frame (1 = all).
         crop: centre-crop to the network's aspect ratio (shifting cx, cy) instead of squashing.
+        max_gap_s: a stamp more than this many seconds after the previous frame's restarts
+            tracking (a paused bag, a camera that stalled: the motion in between is unknown);
+            0 never restarts on a gap.
 
     """
 
     stride: int = 1
     crop: bool = False
+    max_gap_s: float = 5.0
 
     def __post_init__(self):
         """Validate every field."""
         _require(isinstance(self.stride, int) and self.stride >= 1, 'input', 'stride',
                  'must be an integer >= 1', self.stride)
+        _require(isinstance(self.max_gap_s, (int, float)) and not isinstance(self.max_gap_s, bool)
+                 and math.isfinite(self.max_gap_s) and self.max_gap_s >= 0, 'input',
+                 'max_gap_s', 'must be a finite number of seconds >= 0', self.max_gap_s)
 
 
 class PFTMode(str, enum.Enum):

@@ -3,8 +3,12 @@
 :class:`Tracker` integrates one trajectory and refuses stamps that do not increase. A stream
 (a robot, a bag played in a loop, a replay) also needs:
 
-* a restart when the stamp goes back (or repeats): the tracker is reset and tracking starts
-  again at this frame;
+* a restart when the stamp goes back (a bag loop) or jumps forward by more than
+  ``input.max_gap_s``, or when the camera's intrinsics change: the tracker is reset and
+  tracking starts again at this frame; a repeated stamp (the same frame sent twice) is
+  rejected without a restart;
+* a guard against failures inside the tracker (an exception, GPU out of memory): the frame is
+  not published, tracking restarts, the step says why;
 * an anchor, so the published pose stays continuous across a restart: poses after a restart
   are ``anchor @ tracker pose`` with the anchor the last published ``odom_T_base``;
 * a guard against non-finite output: such a frame is not published and tracking restarts;
@@ -20,6 +24,7 @@ import math
 from typing import Optional
 
 import numpy as np
+import torch
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.tracker import Estimate, Tracker, TrackerError
@@ -27,8 +32,9 @@ from tcsfm_ros.core.tracker import Estimate, Tracker, TrackerError
 #: :attr:`Step.status` values.
 TRACKED = 'tracked'
 SKIPPED = 'skipped'          # input.stride skips the frame
-REJECTED = 'rejected'        # the tracker refused the input (TrackerError)
+REJECTED = 'rejected'        # the tracker refused the input (TrackerError, repeated stamp)
 NON_FINITE = 'non_finite'    # output not finite: not published, tracking restarted
+FAILED = 'failed'            # the tracker raised (out of memory, a bug): tracking restarted
 
 
 @dataclass
@@ -37,14 +43,17 @@ class Step:
 
     Attributes:
         stamp_ns: the frame's stamp.
-        status: :data:`TRACKED`, :data:`SKIPPED`, :data:`REJECTED` or :data:`NON_FINITE`.
+        status: :data:`TRACKED`, :data:`SKIPPED`, :data:`REJECTED`, :data:`NON_FINITE` or
+            :data:`FAILED`.
         estimate: the tracker's estimate (None unless tracked or non-finite).
         odom_T_base: the published pose ``anchor @ estimate.odom_T_base`` (tracked only).
         previous_odom_T_base: the pose published before it since the last restart (None for
             the first frame after a (re)start).
         dt_s: seconds since that previous pose (0 without one).
         reason: why the frame was not tracked ('' when tracked).
-        restarted: the reason tracking restarted before this frame ('stamp went back'), or ''.
+        restarted: the reason tracking restarted before this frame ('stamp went back ...'),
+            or ''.
+        out_of_memory: the tracker ran out of (GPU) memory on this frame (status FAILED).
 
     """
 
@@ -56,6 +65,7 @@ class Step:
     dt_s: float = 0.0
     reason: str = ''
     restarted: str = ''
+    out_of_memory: bool = False
 
 
 class TrackingSession:
@@ -68,7 +78,10 @@ class TrackingSession:
         self.last_odom_T_base = np.eye(4)  # last published pose
         self.last_stamp_ns: Optional[int] = None   # stamp of the last published pose
         self.last_input_ns: Optional[int] = None   # last stamp the tracker accepted
+        self.last_intrinsics: Optional[Intrinsics] = None  # of the last accepted frame
         self.restarts = 0
+        gap_s = tracker.config.input.max_gap_s
+        self.max_gap_ns = int(gap_s * 1e9) if gap_s > 0 else None
 
     def restart(self):
         """Restart the tracker; the next pose continues from the last published one."""
@@ -76,23 +89,49 @@ class TrackingSession:
         self.tracker.reset()
         self.last_stamp_ns = None
         self.last_input_ns = None
+        self.last_intrinsics = None
         self.restarts += 1
 
+    def _restart_reason(self, stamp_ns: int, intrinsics: Intrinsics) -> str:
+        last = self.last_input_ns
+        if last is None:
+            return ''
+        if stamp_ns < last:
+            return f'stamp went back from {last} to {stamp_ns} ns (bag loop?)'
+        if self.max_gap_ns is not None and stamp_ns - last > self.max_gap_ns:
+            return (f'stamp jumped forward by {(stamp_ns - last) * 1e-9:.3f} s (more than '
+                    f'input.max_gap_s = {self.max_gap_ns * 1e-9:g} s)')
+        if self.last_intrinsics is not None and intrinsics != self.last_intrinsics:
+            return f'camera changed from {self.last_intrinsics} to {intrinsics}'
+        return ''
+
     def track(self, stamp_ns: int, image: np.ndarray, intrinsics: Intrinsics) -> Step:
-        """Process one frame (see the module docstring); never raises :class:`TrackerError`.
+        """Process one frame (see the module docstring); never raises on a bad frame.
 
         The step describes the estimate the tracker returned; with a centred window that is
         the previous frame's (``Step.stamp_ns`` is then that frame's stamp).
         """
-        restarted = ''
-        if self.last_input_ns is not None and stamp_ns <= self.last_input_ns:
-            restarted = 'stamp went back'
+        if self.last_input_ns is not None and stamp_ns == self.last_input_ns:
+            return Step(stamp_ns, REJECTED, reason=f'repeated stamp {stamp_ns} ns (the same '
+                        'frame twice?): dropped, tracking continues')
+        restarted = self._restart_reason(stamp_ns, intrinsics)
+        if restarted:
             self.restart()
         try:
             estimate = self.tracker.track(stamp_ns, image, intrinsics)
         except TrackerError as error:
             return Step(stamp_ns, REJECTED, reason=str(error), restarted=restarted)
+        except Exception as error:  # noqa: B902 - a failing frame must not end the stream
+            out_of_memory = isinstance(error, torch.cuda.OutOfMemoryError)
+            if out_of_memory and torch.cuda.is_available():
+                torch.cuda.empty_cache()
+            self.restart()
+            what = 'out of GPU memory' if out_of_memory else f'{type(error).__name__}'
+            return Step(stamp_ns, FAILED, reason=f'tracker failed ({what}: {error}): frame '
+                        'skipped, tracking restarted', restarted=restarted,
+                        out_of_memory=out_of_memory)
         self.last_input_ns = stamp_ns
+        self.last_intrinsics = intrinsics
         if estimate is None:
             return Step(stamp_ns, SKIPPED, reason='no estimate for this frame now '
                         '(input.stride skips it, or the centred window holds it back)',

@@ -35,6 +35,7 @@ class NodeParameters:
     publish_points: bool = False
     points_decimation: int = 4
     diagnostics_period_s: float = 1.0
+    diagnostics_stall_s: float = 10.0  # a frame in hand longer than this: 'worker stalled'
     lost_quality: float = LOST_QUALITY  # a residual above this counts as lost
 
     def validate(self):
@@ -51,6 +52,7 @@ class NodeParameters:
              "'network' or 'input'"),
             ('points.decimation', self.points_decimation >= 1, '>= 1'),
             ('diagnostics.period_s', self.diagnostics_period_s > 0, '> 0'),
+            ('diagnostics.stall_s', self.diagnostics_stall_s > 0, '> 0'),
             ('lost_quality', self.lost_quality > 0, '> 0'),
         ]
         for name, ok, expected in checks:
@@ -66,7 +68,8 @@ NODE_PARAMETER_NAMES = {
     'frames.base': 'base_frame', 'publish_tf': 'publish_tf',
     'path.max_length': 'path_max_length', 'depth.resolution': 'depth_resolution',
     'points.publish': 'publish_points', 'points.decimation': 'points_decimation',
-    'diagnostics.period_s': 'diagnostics_period_s', 'lost_quality': 'lost_quality',
+    'diagnostics.period_s': 'diagnostics_period_s', 'diagnostics.stall_s': 'diagnostics_stall_s',
+    'lost_quality': 'lost_quality',
 }
 
 
