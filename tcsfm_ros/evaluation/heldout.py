@@ -1,0 +1,154 @@
+"""The frozen held-out synthetic set (``config/heldout_synthetic.yaml``): routes never trained on.
+
+The set is defined by a few settings (seeds, frames, size, moving objects); its identity is the
+SHA-256 of the fully resolved :class:`~tcsfm_ros.data.synthetic.SyntheticConfig` of every
+route, so a change to the settings *or* to the synthetic world's defaults changes the hash that
+model cards record. Routes are rendered once into the KITTI odometry layout
+(:func:`render_heldout`) and read back with the KITTI loader.
+"""
+
+import dataclasses
+from dataclasses import dataclass
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple, Union
+
+import numpy as np
+import yaml
+
+from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
+from tcsfm_ros.data.synthetic.kitti import write_kitti_odometry
+
+PathLike = Union[str, Path]
+DEFAULT_FILE = Path(__file__).resolve().parents[2] / 'config' / 'heldout_synthetic.yaml'
+_KEYS = ('seeds', 'frames', 'width', 'height', 'moving_objects')
+
+
+@dataclass(frozen=True)
+class HeldoutSet:
+    """The held-out routes: synthetic seeds rendered with one :class:`SyntheticConfig`."""
+
+    seeds: Tuple[int, ...]
+    frames: int
+    width: int
+    height: int
+    moving_objects: int
+
+    def synthetic_config(self) -> SyntheticConfig:
+        """Return the world config every route is rendered with."""
+        return SyntheticConfig(frames=self.frames, width=self.width, height=self.height,
+                               moving_objects=self.moving_objects)
+
+    def sequence(self, seed: int) -> SyntheticSequence:
+        """Return the route of ``seed`` (one of :attr:`seeds`)."""
+        if seed not in self.seeds:
+            raise ValueError(f'seed {seed} is not in the held-out set {list(self.seeds)}')
+        return SyntheticSequence(seed, self.synthetic_config())
+
+    def config_hash(self) -> str:
+        """Return the SHA-256 (hex) of the resolved world config of every route."""
+        resolved = {'seeds': list(self.seeds),
+                    'world': dataclasses.asdict(self.synthetic_config())}
+        text = json.dumps(resolved, sort_keys=True, separators=(',', ':'))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def load_heldout(path: Optional[PathLike] = None) -> HeldoutSet:
+    """Read a held-out set file (default ``config/heldout_synthetic.yaml``).
+
+    Raises:
+        ValueError: a key is missing, unknown, or has a wrong type; the message names it.
+
+    """
+    path = Path(path) if path is not None else DEFAULT_FILE
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: expected a mapping of {", ".join(_KEYS)}')
+    unknown = sorted(set(data) - set(_KEYS))
+    missing = [key for key in _KEYS if key not in data]
+    if unknown or missing:
+        raise ValueError(f'{path}: unknown keys {unknown}, missing keys {missing}')
+    seeds = data['seeds']
+    if (not isinstance(seeds, list) or not seeds
+            or not all(isinstance(s, int) and s >= 0 for s in seeds)):
+        raise ValueError(f'{path}: seeds must be a list of integer seeds >= 0, got {seeds!r}')
+    for key in _KEYS[1:]:
+        if not isinstance(data[key], int) or data[key] < 0:
+            raise ValueError(f'{path}: {key} must be an integer >= 0, got {data[key]!r}')
+    return HeldoutSet(tuple(seeds), data['frames'], data['width'], data['height'],
+                      data['moving_objects'])
+
+
+@dataclass(frozen=True)
+class RouteSummary:
+    """What a route contains: length (m), turns (each total heading change in degrees)."""
+
+    seed: int
+    frames: int
+    length_m: float
+    turns_deg: Tuple[float, ...]
+    moving_objects: int
+
+
+def heading_turns(world_T_camera: np.ndarray, max_radius_m: float = 100.0,
+                  min_turn_deg: float = 20.0) -> List[float]:
+    """Return the heading change (degrees) of every turn of a drive.
+
+    A turn is a maximal run of frame steps whose path curvature exceeds ``1 / max_radius_m``
+    (heading change per metre travelled, about the camera's vertical y axis); runs that change
+    the heading by less than ``min_turn_deg`` are not counted.
+
+    Args:
+        world_T_camera: ``[N,4,4]`` camera poses (camera y down, z forward).
+
+    """
+    forward = world_T_camera[:, :3, 2]
+    heading = np.unwrap(np.arctan2(forward[:, 0], forward[:, 2]))
+    steps = np.linalg.norm(np.diff(world_T_camera[:, :3, 3], axis=0), axis=1)
+    turning = np.abs(np.diff(heading)) > steps / max_radius_m
+    turning &= steps > 1e-6
+    turns, start = [], None
+    for index, flag in enumerate(list(turning) + [False]):
+        if flag and start is None:
+            start = index
+        elif not flag and start is not None:
+            change = math.degrees(abs(heading[index] - heading[start]))
+            if change >= min_turn_deg:
+                turns.append(change)
+            start = None
+    return turns
+
+
+def summarise(sequence: SyntheticSequence) -> RouteSummary:
+    """Return the :class:`RouteSummary` of a synthetic route (no rendering)."""
+    poses = sequence.world_T_camera
+    length = float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+    return RouteSummary(sequence.seed, len(sequence), length,
+                        tuple(heading_turns(poses)), len(sequence.moving_objects))
+
+
+def render_heldout(heldout: HeldoutSet, root: PathLike, progress=None) -> Dict[int, Path]:
+    """Render every route into the KITTI odometry layout under ``root`` (sequence = seed).
+
+    A route whose folder already holds all its frames and a matching ``heldout.json`` (the
+    config hash) is kept, so the set is rendered once and reused by every evaluation.
+
+    Returns:
+        seed -> sequence folder.
+
+    """
+    root = Path(root)
+    folders = {}
+    for seed in heldout.seeds:
+        folder = root / 'sequences' / f'{seed:02d}'
+        stamp = folder / 'heldout.json'
+        expected = {'seed': seed, 'config_hash': heldout.config_hash()}
+        done = (stamp.exists() and json.loads(stamp.read_text()) == expected
+                and len(list((folder / 'image_2').glob('*.png'))) == heldout.frames)
+        if not done:
+            write_kitti_odometry(heldout.sequence(seed), root, seq_id=seed, progress=progress)
+            stamp.write_text(json.dumps(expected))
+        folders[seed] = folder
+    return folders
