@@ -370,41 +370,32 @@ def _stats(values: Sequence[float]) -> Dict[str, float]:
             'max': float(values.max()), 'count': int(values.size)}
 
 
-class _Outputs:
-    """The output bag, previews and video, written as frames are tracked."""
+class DepthPreviews:
+    """Colour-mapped depth PNGs (every ``preview_every``-th frame) and ``depth.mp4``.
 
-    def __init__(self, out: Path, config: Config, storage: str, path_max_length: int,
-                 preview_every: int, video: bool):
-        self.out, self.config = out, config
-        self.bag = BagWriter(out / 'bag', storage=storage)
-        self.path = deque(maxlen=path_max_length)
+    What :func:`replay` and ``tcsfm demo`` write next to their reports.
+    """
+
+    def __init__(self, out: Path, preview_every: int, video: bool):
+        """Write into ``out`` (``depth/`` and ``depth.mp4``; created when first needed)."""
+        self.out = Path(out)
         self.preview_every = preview_every
         self.video_enabled = video
         self.video = None
         self.previews = 0
-        self.tracked = 0
+        self.frames = 0
 
-    def write(self, step, frame_id: str, image: np.ndarray):
-        estimate, stamp, pose = step.estimate, step.stamp_ns, step.odom_T_base
-        covariance, _ = pose_covariance(estimate.quality)
-        linear, angular = twist(step.previous_odom_T_base, pose, step.dt_s)
-        self.bag.write_odometry(TOPICS['odom'], stamp, ODOM_FRAME, BASE_FRAME, pose,
-                                covariance, linear, angular)
-        self.bag.write_transform(TOPICS['tf'], stamp, ODOM_FRAME, BASE_FRAME, pose)
-        self.path.append((stamp, pose))
-        self.bag.write_path(TOPICS['path'], stamp, ODOM_FRAME, list(self.path))
-        max_range = self.config.model.max_depth * estimate.scale * 0.999
-        depth = depth_for_message(estimate.depth, max_range)
-        self.bag.write_image(TOPICS['depth'], stamp, frame_id, depth)
-        self.bag.write_camera_info(TOPICS['depth_info'], stamp, frame_id, estimate.intrinsics)
-        if self.preview_every > 0 and self.tracked % self.preview_every == 0:
+    def add(self, index: int, stamp_ns: int, depth: np.ndarray,
+            image: Optional[np.ndarray] = None):
+        """Add frame ``index``'s ``[H,W]`` depth (m); ``image`` ``[h,w,3]`` RGB feeds the video."""
+        if self.preview_every > 0 and self.frames % self.preview_every == 0:
             (self.out / 'depth').mkdir(exist_ok=True)
-            cv2.imwrite(str(self.out / 'depth' / f'{estimate.index:06d}_{stamp}.png'),
-                        depth_colour(estimate.depth))
+            cv2.imwrite(str(self.out / 'depth' / f'{index:06d}_{stamp_ns}.png'),
+                        depth_colour(depth))
             self.previews += 1
         if self.video_enabled and image is not None:
-            self._video_frame(image, estimate.depth)
-        self.tracked += 1
+            self._video_frame(image, depth)
+        self.frames += 1
 
     def _video_frame(self, image: np.ndarray, depth: np.ndarray):
         height, width = depth.shape
@@ -423,9 +414,47 @@ class _Outputs:
         self.video.write(np.ascontiguousarray(panel))
 
     def close(self):
-        self.bag.close()
+        """Finish the video."""
         if self.video is not None:
             self.video.release()
+            self.video = None
+
+
+class _Outputs:
+    """The output bag, previews and video, written as frames are tracked."""
+
+    def __init__(self, out: Path, config: Config, storage: str, path_max_length: int,
+                 preview_every: int, video: bool):
+        self.out, self.config = out, config
+        self.bag = BagWriter(out / 'bag', storage=storage)
+        self.path = deque(maxlen=path_max_length)
+        self.depth_previews = DepthPreviews(out, preview_every, video)
+        self.tracked = 0
+
+    @property
+    def previews(self) -> int:
+        """Return the number of depth PNGs written."""
+        return self.depth_previews.previews
+
+    def write(self, step, frame_id: str, image: np.ndarray):
+        estimate, stamp, pose = step.estimate, step.stamp_ns, step.odom_T_base
+        covariance, _ = pose_covariance(estimate.quality)
+        linear, angular = twist(step.previous_odom_T_base, pose, step.dt_s)
+        self.bag.write_odometry(TOPICS['odom'], stamp, ODOM_FRAME, BASE_FRAME, pose,
+                                covariance, linear, angular)
+        self.bag.write_transform(TOPICS['tf'], stamp, ODOM_FRAME, BASE_FRAME, pose)
+        self.path.append((stamp, pose))
+        self.bag.write_path(TOPICS['path'], stamp, ODOM_FRAME, list(self.path))
+        max_range = self.config.model.max_depth * estimate.scale * 0.999
+        depth = depth_for_message(estimate.depth, max_range)
+        self.bag.write_image(TOPICS['depth'], stamp, frame_id, depth)
+        self.bag.write_camera_info(TOPICS['depth_info'], stamp, frame_id, estimate.intrinsics)
+        self.depth_previews.add(estimate.index, stamp, estimate.depth, image)
+        self.tracked += 1
+
+    def close(self):
+        self.bag.close()
+        self.depth_previews.close()
 
 
 def replay(bag, out, *, image_topic: Optional[str] = None, info_topic: Optional[str] = None,
@@ -625,17 +654,29 @@ def _run(reader, out, image_topic, info_topic, gt_poses, gt_topic, gt_parent, gt
             record.status = 'gap'
             record.reason = record.reason or 'no estimate (lost in a tracking restart)'
     gt, gt_source = _ground_truth(reader, records, gt_poses, gt_topic, gt_parent, gt_child)
-    return _write_results(out, reader, topic, records, gt, gt_source, gt_frame, tracker,
-                          config, model_path, device, restarts, wall_ms, wall_s, outputs)
+    return write_results(out, reader.path, topic, records, gt, gt_source, gt_frame,
+                         tracker.base_T_camera, config, model_path, device, restarts, wall_ms,
+                         wall_s, dict(outputs.bag.counts), outputs.previews)
 
 
-def _write_results(out, reader, topic, records, gt, gt_source, gt_frame, tracker, config,
-                   model_path, device, restarts, wall_ms, wall_s, outputs) -> ReplayResult:
+def write_results(out, bag_path, topic, records: List[FrameRecord],
+                  gt: List[Optional[np.ndarray]], gt_source: str, gt_frame: str,
+                  base_T_camera: np.ndarray, config: Config, model_path, device, restarts,
+                  wall_ms: Sequence[float], wall_s: float, bag_topics: Dict[str, int],
+                  previews: int, title: str = 'tcsfm replay',
+                  extra: Optional[Dict[str, Any]] = None) -> ReplayResult:
+    """Write the trajectories, ``frames.csv``, the plot, ``metrics.json`` and ``report.md``.
+
+    The one writer of these files, for :func:`replay` and ``tcsfm demo``. ``records`` has one
+    entry per image message (tracked with ``odom_T_base`` 4x4, metres, base in ``odom``, or a
+    gap); ``gt`` the ground-truth 4x4 pose per record (or None); ``bag_topics`` the message
+    count per topic of the output bag ``out/bag``; ``extra`` is merged into the metrics.
+    """
+    out = Path(out)
     tracked = [r for r in records if r.status == 'tracked']
     files = []
     poses = np.stack([r.odom_T_base for r in tracked]) if tracked else np.zeros((0, 4, 4))
     stamps = np.array([r.stamp_ns for r in tracked], dtype=np.int64)
-    base_T_camera = tracker.base_T_camera
     write_kitti(out / 'odom_T_base.kitti.txt', poses)
     write_tum(out / 'odom_T_base.tum.txt', stamps * 1e-9, poses)
     camera = np.linalg.inv(base_T_camera) @ poses @ base_T_camera if tracked else poses
@@ -658,7 +699,7 @@ def _write_results(out, reader, topic, records, gt, gt_source, gt_frame, tracker
                for stage in stages}
     timings['frame_wall'] = _stats(wall_ms)
     metrics: Dict[str, Any] = {
-        'bag': str(reader.path), 'image_topic': topic,
+        'bag': str(bag_path), 'image_topic': topic,
         'model': str(model_path) if model_path is not None else 'injected networks',
         'device': str(device), 'frames': len(records), 'tracked': len(tracked),
         'gaps': [{'index': r.index, 'stamp_ns': r.stamp_ns, 'reason': r.reason}
@@ -672,8 +713,9 @@ def _write_results(out, reader, topic, records, gt, gt_source, gt_frame, tracker
         'scale_sources': {s: sum(r.scale_source == s for r in tracked)
                           for s in sorted({r.scale_source for r in tracked})},
         'config': config.to_dict(),
-        'output_bag': {'path': str(out / 'bag'), 'topics': dict(outputs.bag.counts)},
+        'output_bag': {'path': str(out / 'bag'), 'topics': dict(bag_topics)},
     }
+    metrics.update(extra or {})
     evaluation = None
     pairs = [(r, g) for r, g in zip(records, gt) if r.status == 'tracked' and g is not None]
     curves = [('estimate (raw)', poses[:, :3, 3] if tracked else np.zeros((0, 3)),
@@ -710,12 +752,12 @@ def _write_results(out, reader, topic, records, gt, gt_source, gt_frame, tracker
     plot_trajectories(out / 'trajectory.png', curves)
     files.append(out / 'trajectory.png')
     files.append(out / 'bag')
-    if outputs.previews:
+    if previews:
         files.append(out / 'depth')
     if (out / 'depth.mp4').exists():
         files.append(out / 'depth.mp4')
     (out / 'metrics.json').write_text(json.dumps(_finite(metrics), indent=1, allow_nan=False))
-    (out / 'report.md').write_text(_report(metrics, outputs))
+    (out / 'report.md').write_text(_report(metrics, previews, title, out))
     files += [out / 'metrics.json', out / 'report.md']
     return ReplayResult(out, records, metrics, files)
 
@@ -726,8 +768,8 @@ def _fmt(value, digits=4):
     return f'{value:.{digits}g}' if isinstance(value, float) else str(value)
 
 
-def _report(metrics: Dict[str, Any], outputs: _Outputs) -> str:
-    lines = ['# tcsfm replay', '',
+def _report(metrics: Dict[str, Any], previews: int, title: str, out: Path) -> str:
+    lines = [f'# {title}', '',
              f'Bag `{metrics["bag"]}`, topic `{metrics["image_topic"]}`, model '
              f'`{metrics["model"]}`, device `{metrics["device"]}`.', '',
              f'**{metrics["tracked"]} of {metrics["frames"]} frames tracked**, '
@@ -773,7 +815,8 @@ def _report(metrics: Dict[str, Any], outputs: _Outputs) -> str:
         lines.append(f'| {stage} | {_fmt(s["mean"], 3)} | {_fmt(s["median"], 3)} | '
                      f'{_fmt(s["max"], 3)} |')
     lines += ['', '## Files', '']
-    lines += [f'* `{name}`: {what}' for name, what in OUTPUT_FILES.items()]
+    lines += [f'* `{name}`: {what}' for name, what in OUTPUT_FILES.items()
+              if (out / name.rstrip('/')).exists() or name in ('metrics.json', 'report.md')]
     lines += ['', f'Output bag topics: {metrics["output_bag"]["topics"]}; '
-              f'{outputs.previews} depth preview(s).', '']
+              f'{previews} depth preview(s).', '']
     return '\n'.join(lines)

@@ -102,6 +102,8 @@ def heading_turns(world_T_camera: np.ndarray, max_radius_m: float = 100.0,
 
     Args:
         world_T_camera: ``[N,4,4]`` camera poses (camera y down, z forward).
+        max_radius_m: steps on a path tighter than this radius (m) count as turning.
+        min_turn_deg: smallest heading change (degrees) of a run counted as a turn.
 
     """
     forward = world_T_camera[:, :3, 2]

@@ -8,6 +8,7 @@ The image callback only converts and enqueues; a worker thread runs
 """
 
 from collections import deque
+import re
 import signal
 import sys
 import threading
@@ -19,6 +20,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -30,7 +33,7 @@ import torch
 from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.device import select_device as core_select_device
-from tcsfm_ros.core.session import NON_FINITE, REJECTED, SKIPPED, TrackingSession
+from tcsfm_ros.core.session import FAILED, NON_FINITE, REJECTED, SKIPPED, TrackingSession
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.params import build_config, build_node_parameters, default_parameters
@@ -64,8 +67,38 @@ class _Counters:
         self.processed = 0
         self.dropped = 0
         self.rejected = 0
+        self.failed = 0          # the tracker raised (out of memory included) or non-finite
+        self.out_of_memory = 0
         self.latencies_ms = deque(maxlen=200)
         self.last_problem = ''
+
+
+PROBLEM_LOG_PERIOD_S = 5.0  # one log line per kind of problem per this many seconds
+
+
+class _ProblemLog:
+    """Throttle log lines per kind of problem (the message with its numbers masked).
+
+    rclpy throttles per call site, so two different problems arriving within the period would
+    share one line; this keeps one line per kind and counts what it suppressed.
+    """
+
+    def __init__(self, period_s: float = PROBLEM_LOG_PERIOD_S):
+        self.period_s = period_s
+        self._last = {}  # kind -> (monotonic time logged, suppressed since)
+
+    def admit(self, message: str):
+        """Return None to stay silent, else how many like it were suppressed before it."""
+        kind = re.sub(r'\d+(\.\d+)?', '#', message)[:160]
+        now = time.monotonic()
+        logged, suppressed = self._last.get(kind, (None, 0))
+        if logged is not None and now - logged < self.period_s:
+            self._last[kind] = (logged, suppressed + 1)
+            return None
+        if len(self._last) > 256:  # bounded however many kinds a stream invents
+            self._last.clear()
+        self._last[kind] = (now, 0)
+        return suppressed
 
 
 class VoNode(Node):
@@ -80,7 +113,10 @@ class VoNode(Node):
         super().__init__('vo_node', **node_kwargs)
         defaults = default_parameters()
         for name, value in defaults.items():
-            self.declare_parameter(name, value)
+            try:
+                self.declare_parameter(name, value)
+            except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+                raise StartupError(f'{name}: {error} (the default is {value!r})') from None
         values = {name: self.get_parameter(name).value for name in defaults}
         try:
             self.params = build_node_parameters(values)
@@ -133,7 +169,8 @@ class VoNode(Node):
         self._busy_since = None
         self._worker = threading.Thread(target=self._work, name='vo_worker', daemon=True)
         self._worker.start()
-        self._diag_window = (time.monotonic(), 0, 0)
+        self._problems = _ProblemLog()
+        self._diag_window = (time.monotonic(), 0, 0, 0, 0)
         self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f'tracking on {self.device} '
                                f'({self.config.egomotion.iterations} egomotion passes, '
@@ -162,8 +199,8 @@ class VoNode(Node):
             self._camera_model = conversions.camera_model(msg)
             self._camera_info_key = key
         except ValueError as error:
-            self._counters.last_problem = f'camera_info rejected: {error}'
-            self.get_logger().warn(self._counters.last_problem, throttle_duration_sec=5.0)
+            self._counters.rejected += 1
+            self._report(f'camera_info rejected: {error}')
             return
         while self._waiting:  # images that arrived before the first CameraInfo, in order
             self._accept_image(*self._waiting.popleft())
@@ -188,8 +225,7 @@ class VoNode(Node):
             image = camera.undistort(conversions.image_to_array(msg))
         except ValueError as error:
             self._counters.rejected += 1
-            self._counters.last_problem = f'image rejected: {error}'
-            self.get_logger().warn(self._counters.last_problem, throttle_duration_sec=5.0)
+            self._report(f'image rejected: {error}')
             return
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._condition:
@@ -225,10 +261,10 @@ class VoNode(Node):
             try:
                 self._process(stamp_ns, header, image, intrinsics, received)
             except Exception as error:  # noqa: B902 - a bad frame must not kill the node
-                self._counters.rejected += 1
-                self._counters.last_problem = f'frame at {stamp_ns} ns failed: {error}'
-                self.get_logger().error(self._counters.last_problem,
-                                        throttle_duration_sec=5.0)
+                self._counters.failed += 1
+                self._state = 'error: frame failed'
+                self._report(f'frame at {stamp_ns} ns failed: {type(error).__name__}: {error}',
+                             'error')
             finally:
                 self._busy_since = None
 
@@ -237,26 +273,34 @@ class VoNode(Node):
         self._session.restart()
         self.get_logger().info(f'tracking restarted: {reason}')
 
+    def _report(self, message: str, level: str = 'warn'):
+        """Record ``message`` as the last problem and log it, one line per kind per 5 s."""
+        self._counters.last_problem = message
+        suppressed = self._problems.admit(message)
+        if suppressed is None:
+            return
+        if suppressed:
+            message += f' ({suppressed} more like it in the last {PROBLEM_LOG_PERIOD_S:g} s)'
+        getattr(self.get_logger(), level)(message)
+
     def _process(self, stamp_ns, header, image, intrinsics, received):
-        last_stamp_ns = self._session.last_input_ns
         step = self._session.track(stamp_ns, image, intrinsics)
         if step.restarted:
-            self.get_logger().warn(f'stamp went back from {last_stamp_ns} to {stamp_ns} '
-                                   'ns (bag loop?): restarting tracking',
-                                   throttle_duration_sec=5.0)
-            self.get_logger().info(f'tracking restarted: {step.restarted}')
+            self._report(f'{step.restarted}: restarting tracking')
         if step.status == REJECTED:
             self._counters.rejected += 1
-            self._counters.last_problem = step.reason
-            self.get_logger().warn(f'frame rejected: {step.reason}', throttle_duration_sec=5.0)
+            self._report(f'frame rejected: {step.reason}')
             return
         if step.status == SKIPPED:  # input.stride skipped it
             return
-        if step.status == NON_FINITE:
-            self._state = 'error: non-finite output'
-            self._counters.last_problem = step.reason
-            self.get_logger().error(self._counters.last_problem, throttle_duration_sec=5.0)
-            self.get_logger().info('tracking restarted: non-finite output')
+        if step.status in (NON_FINITE, FAILED):
+            self._counters.failed += 1
+            self._counters.out_of_memory += int(step.out_of_memory)
+            self._state = 'error: out of memory' if step.out_of_memory else \
+                f'error: {"non-finite output" if step.status == NON_FINITE else "tracker failed"}'
+            self._report(f'frame at {stamp_ns} ns: {step.reason}', 'error')
+            return
+        if self._stopping:  # shutting down: the publishers may be gone
             return
         if step.estimate.stamp_ns != stamp_ns:  # a centred window finished the previous frame
             header = type(header)(frame_id=header.frame_id)
@@ -307,21 +351,32 @@ class VoNode(Node):
     # -- diagnostics ----------------------------------------------------------------------
     def _publish_diagnostics(self):
         now = time.monotonic()
-        start, received0, processed0 = self._diag_window
+        start, received0, processed0, rejected0, failed0 = self._diag_window
         period = max(now - start, 1e-6)
         counters = self._counters
         fps_in = (counters.received - received0) / period
         fps_out = (counters.processed - processed0) / period
-        self._diag_window = (now, counters.received, counters.processed)
+        self._diag_window = (now, counters.received, counters.processed, counters.rejected,
+                             counters.failed)
         latency = float(np.median(counters.latencies_ms)) if counters.latencies_ms else 0.0
         busy = self._busy_since
-        stalled = busy is not None and now - busy > 10.0
+        stalled_s = now - busy if busy is not None else 0.0
         status = DiagnosticStatus()
         status.name = f'{self.get_name()}: visual odometry'
         status.hardware_id = str(self.device)
-        if stalled or self._state.startswith('error'):
+        # Problems since the last report count even if good frames followed them.
+        if not self._worker.is_alive() and not self._stopping:
+            status.level, status.message = DiagnosticStatus.ERROR, 'worker thread died'
+        elif stalled_s > self.params.diagnostics_stall_s:
             status.level = DiagnosticStatus.ERROR
-            status.message = 'worker stalled' if stalled else self._state
+            status.message = f'worker stalled: one frame for {stalled_s:.1f} s'
+        elif self._state.startswith('error') or counters.failed > failed0:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f'{self._state}: {counters.last_problem}' \
+                if self._state.startswith('error') else f'frames failed: {counters.last_problem}'
+        elif counters.rejected > rejected0:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'rejecting input: {counters.last_problem}'
         elif self._state != 'tracking' or counters.dropped:
             status.level = DiagnosticStatus.WARN
             status.message = self._state if self._state != 'tracking' else 'dropping frames'
@@ -332,7 +387,10 @@ class VoNode(Node):
         values = {'device': str(self.device), 'fps_in': f'{fps_in:.2f}',
                   'fps_out': f'{fps_out:.2f}', 'received': str(counters.received),
                   'processed': str(counters.processed), 'dropped': str(counters.dropped),
-                  'rejected': str(counters.rejected), 'latency_ms_median': f'{latency:.1f}',
+                  'rejected': str(counters.rejected), 'failed': str(counters.failed),
+                  'out_of_memory': str(counters.out_of_memory),
+                  'restarts': str(self._session.restarts), 'worker_busy_s': f'{stalled_s:.1f}',
+                  'latency_ms_median': f'{latency:.1f}',
                   'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
                   'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem}
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -343,6 +401,8 @@ class VoNode(Node):
 
     def stop(self, timeout_s: float = 5.0):
         """Stop the worker: it finishes the frame in hand, then exits."""
+        if not hasattr(self, '_worker'):  # the constructor failed before starting it
+            return
         with self._condition:
             self._stopping = True
             self._condition.notify_all()
@@ -361,7 +421,12 @@ def main(args=None):
     and kill the process); the spin loop sees it within 0.1 s, the worker finishes or abandons
     the frame in hand, the node is destroyed and the process exits with 0.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:  # a parameters file that is missing or not valid YAML
+        print(f'vo_node: cannot start: invalid ROS arguments or parameters file: {error}',
+              file=sys.stderr)
+        return 1
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
