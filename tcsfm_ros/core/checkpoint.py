@@ -40,6 +40,9 @@ AUTHORS_PRESETS = {
     'authors_kitti': lambda: Config(model=ModelConfig.authors_kitti()),
 }
 _MAX_LISTED = 5
+# The ImageNet classifier of the ResNet18 encoder: kept in the module tree so torchvision-layout
+# checkpoints load strictly, never used by forward(), so a shipped file may leave it out.
+CLASSIFIER_KEY = re.compile(r'(^|\.)fc\.(weight|bias)$')
 
 
 class CheckpointError(RuntimeError):
@@ -92,7 +95,7 @@ class Checkpoint:
 
 def save_checkpoint(path, config: Config, depth_network: nn.Module,
                     egomotion_network: nn.Module, metadata: Optional[Dict[str, Any]] = None,
-                    half: bool = False) -> None:
+                    half: bool = False, drop_classifier: bool = False) -> None:
     """Write networks and config to ``path`` in our format, atomically.
 
     Args:
@@ -106,6 +109,9 @@ def save_checkpoint(path, config: Config, depth_network: nn.Module,
             keys), e.g. step, command line, provenance.
         half: store floating-point tensors as float16 (half the size; loading casts back to
             float32).
+        drop_classifier: leave out the encoder's unused ImageNet classifier (``...fc.weight``,
+            ``...fc.bias``); recorded as ``metadata['classifier'] = 'dropped'`` and filled
+            with zeros on loading, since no forward pass reads it.
 
     """
     path = os.fspath(path)
@@ -114,6 +120,9 @@ def save_checkpoint(path, config: Config, depth_network: nn.Module,
     depth_state = _cpu_state_dict(depth_network, half)
     egomotion_state = _cpu_state_dict(egomotion_network, half)
     _validate(path, config, depth_state, egomotion_state)
+    if drop_classifier:
+        depth_state = {k: v for k, v in depth_state.items() if not CLASSIFIER_KEY.search(k)}
+        metadata['classifier'] = 'dropped'
     metadata['saved_unix_time'] = time.time()
     metadata['torch_version'] = str(torch.__version__)  # TorchVersion: refused by weights_only
     metadata['half'] = bool(half)
@@ -181,6 +190,8 @@ def load_checkpoint(path, preset: Optional[str] = None) -> Checkpoint:
             f'[{keys}]')
     depth_state = _as_float32(path, 'depth_state_dict', depth_state)
     egomotion_state = _as_float32(path, egomotion_name, egomotion_state)
+    if metadata.get('classifier') == 'dropped':
+        depth_state = _with_zero_classifier(config, depth_state)
     _validate(path, config, depth_state, egomotion_state, egomotion_name)
     metadata['path'] = path
     return Checkpoint(config, depth_state, egomotion_state, metadata)
@@ -251,6 +262,16 @@ def _from_authors(path: str, data: dict, preset: Optional[str]):
             raise CheckpointError(f'{path}: {key} is a {type(data[key]).__name__}, not a dict')
     return (AUTHORS_PRESETS[preset](), data['depth_state_dict'], data['pose_state_dict'],
             metadata)
+
+
+def _with_zero_classifier(config: Config, depth_state: dict) -> Dict[str, torch.Tensor]:
+    """Add zero tensors for the classifier keys a file left out (never read by forward)."""
+    filled = dict(depth_state)
+    depth, _ = build_networks(config.model)
+    for key, tensor in depth.state_dict().items():
+        if CLASSIFIER_KEY.search(key) and key not in filled:
+            filled[key] = torch.zeros_like(tensor)
+    return filled
 
 
 def _unwrap(network: nn.Module) -> nn.Module:

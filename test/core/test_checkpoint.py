@@ -164,6 +164,36 @@ def test_half_round_trip(tmp_path):
     checkpoint.networks()  # loads strictly
 
 
+def test_dropped_classifier_round_trip_gives_the_same_outputs(tmp_path):
+    _, _, depth, egomotion = _saved_small(tmp_path, 'full.pt')
+    shipped = tmp_path / 'shipped.pt'
+    save_checkpoint(shipped, _small_config(), depth, egomotion, half=True, drop_classifier=True)
+    raw = torch.load(shipped, map_location='cpu', weights_only=True)
+    assert not [k for k in raw['depth_state_dict'] if '.fc.' in k]
+    assert 'encoder.encoder.conv1.weight' in raw['depth_state_dict']
+    checkpoint = load_checkpoint(shipped)
+    assert checkpoint.metadata['classifier'] == 'dropped'
+    assert torch.count_nonzero(checkpoint.depth_state_dict['encoder.encoder.fc.weight']) == 0
+    loaded_depth, loaded_egomotion = checkpoint.networks()
+    image, pair = _inputs()
+    depth.eval()
+    egomotion.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded_depth(image)[0], depth(image)[0], rtol=2e-2, atol=2e-3)
+        torch.testing.assert_close(loaded_egomotion(pair), egomotion(pair), rtol=2e-2, atol=2e-3)
+
+
+def test_missing_classifier_without_the_marker_is_refused(tmp_path):
+    _, _, depth, egomotion = _saved_small(tmp_path, 'full.pt')
+    path = tmp_path / 'cut.pt'
+    save_checkpoint(path, _small_config(), depth, egomotion, drop_classifier=True)
+    raw = torch.load(path, map_location='cpu', weights_only=True)
+    raw['metadata'].pop('classifier')
+    torch.save(raw, path)
+    with pytest.raises(CheckpointError, match='missing .encoder.encoder.fc.weight'):
+        load_checkpoint(path)
+
+
 def test_save_unwraps_data_parallel(tmp_path):
     config = _small_config()
     depth, egomotion = build_networks(config.model)
