@@ -62,7 +62,8 @@ class EgomotionEstimate(NamedTuple):
 def iterative_egomotion(network: nn.Module, target: torch.Tensor, source: torch.Tensor,
                         target_depth: torch.Tensor, k: torch.Tensor, iterations: int,
                         parameterisation: Parameterisation, convention: WarpConvention,
-                        final_warp: bool = True) -> EgomotionEstimate:
+                        final_warp: bool = True,
+                        initial_xi: Optional[torch.Tensor] = None) -> EgomotionEstimate:
     """Run ``iterations`` feedback-coupled pose passes.
 
     Args:
@@ -75,15 +76,28 @@ def iterative_egomotion(network: nn.Module, target: torch.Tensor, source: torch.
         parameterisation: vector-to-matrix map (see :mod:`tcsfm_ros.core.config`).
         convention: warp sampling convention of the model.
         final_warp: also warp the source with the final estimate (what the loss needs).
+        initial_xi: optional ``[B,6]`` initial pose vector ``xi^0`` (same parameterisation and
+            unit as the output). None (default): pass 1 sees ``[I_t, I_s]`` and ``xi^1`` is its
+            output, as in training. Given: pass 1 is a feedback pass like the later ones, it
+            sees ``[I_t * M, warp(I_s; D_t, xi^0)]`` and ``xi^1 = xi^0 + f_E(...)`` (an
+            all-zero ``xi^0`` then matches the default up to the resampling at the identity).
+            ``xi_per_pass`` holds passes 1..N only, never ``xi^0``.
 
     Gradients flow through all passes (nothing is detached), as in training.
 
     """
     if iterations < 1:
         raise ValueError(f'iterations must be >= 1, got {iterations}')
-    xi = network(torch.cat([target, source], dim=1))
-    per_pass = [xi]
-    for _ in range(iterations - 1):
+    if initial_xi is None:
+        xi = network(torch.cat([target, source], dim=1))
+        per_pass, feedback_passes = [xi], iterations - 1
+    else:
+        if initial_xi.shape != (target.shape[0], 6):
+            raise ValueError(f'initial_xi must be [B,6] = [{target.shape[0]},6], got '
+                             f'{list(initial_xi.shape)}')
+        xi = initial_xi.to(target.dtype)
+        per_pass, feedback_passes = [], iterations
+    for _ in range(feedback_passes):
         warp = inverse_warp(source, target_depth,
                             source_T_target_from_vector(xi, parameterisation), k, convention)
         xi = xi + network(torch.cat([target * warp.valid, warp.image], dim=1))

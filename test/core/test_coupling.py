@@ -108,3 +108,36 @@ def test_zero_passes_is_refused():
     with pytest.raises(ValueError, match='iterations'):
         iterative_egomotion(_network(), target, source, depth, k, 0, Parameterisation.SE3_EXP,
                             WarpConvention.EXACT)
+
+
+@pytest.mark.parametrize('passes', [1, 3])
+def test_a_zero_initial_pose_matches_the_default_start(passes):
+    network = _network()
+    target, source, depth, k = _inputs()
+    default = iterative_egomotion(network, target, source, depth, k, passes,
+                                  Parameterisation.SE3_EXP, WarpConvention.EXACT)
+    zero = iterative_egomotion(network, target, source, depth, k, passes,
+                               Parameterisation.SE3_EXP, WarpConvention.EXACT,
+                               initial_xi=torch.zeros(2, 6, dtype=torch.float64))
+    assert len(zero.xi_per_pass) == passes
+    for a, b in zip(default.xi_per_pass, zero.xi_per_pass):
+        assert torch.allclose(a, b, atol=1e-10)
+    assert torch.allclose(default.warp.image, zero.warp.image, atol=1e-10)
+
+
+def test_an_initial_pose_is_corrected_by_a_feedback_pass():
+    network = _network()
+    target, source, depth, k = _inputs()
+    initial = torch.tensor([[0.0, 0.0, -0.5, 0.0, 0.03, 0.0]] * 2, dtype=torch.float64)
+    estimate = iterative_egomotion(network, target, source, depth, k, 2,
+                                   Parameterisation.SE3_EXP, WarpConvention.EXACT,
+                                   initial_xi=initial)
+    warp = inverse_warp(source, depth, source_T_target_from_vector(initial,
+                                                                   Parameterisation.SE3_EXP),
+                        k, WarpConvention.EXACT)
+    first = initial + network(torch.cat([target * warp.valid, warp.image], 1))
+    assert torch.allclose(estimate.xi_per_pass[0], first)
+    assert len(estimate.xi_per_pass) == 2
+    with pytest.raises(ValueError, match='initial_xi'):
+        iterative_egomotion(network, target, source, depth, k, 2, Parameterisation.SE3_EXP,
+                            WarpConvention.EXACT, initial_xi=initial[:1])
