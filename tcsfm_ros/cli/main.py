@@ -6,7 +6,7 @@ from pathlib import Path
 import sys
 
 from tcsfm_ros import __version__
-from tcsfm_ros.cli import convert, play, replay, synth, train
+from tcsfm_ros.cli import convert, export, play, replay, synth, train
 
 
 def _demo(args) -> int:
@@ -85,7 +85,7 @@ def build_parser():
     demo.add_argument('--steps', type=int, default=200, help='optimiser steps (default 200)')
     demo.add_argument('--seed', type=int, default=0, help='scene and weight seed (default 0)')
     demo.set_defaults(handler=_demo)
-    for module in (synth, convert, train, replay, play):
+    for module in (synth, convert, train, export, replay, play):
         module.add_parser(commands)
     return parser
 
