@@ -1086,21 +1086,30 @@ class BagWriter:
     # -- generic ------------------------------------------------------------------------
     def write(self, topic: str, msgtype: str, msg, stamp_ns: int) -> None:
         """Serialise ``msg`` (a :attr:`types` object of ``msgtype``) to ``topic`` at a stamp."""
+        self.write_serialized(topic, msgtype, None, stamp_ns, msg)
+
+    def write_serialized(self, topic: str, msgtype: str, data: Optional[bytes], stamp_ns: int,
+                         msg=None) -> None:
+        """Write CDR bytes ``data`` of ``msgtype`` (as received off the wire) at a stamp.
+
+        ``/clock`` is written as by :meth:`write`; with ``data`` None, ``msg`` is serialised.
+        """
         if self._writer is None:
             raise ValueError(f'{self.path}: BagWriter is closed')
         stamp_ns = int(stamp_ns)
         if self._clock and (self._clock_ns is None or stamp_ns > self._clock_ns):
             clock_msg = self.types[CLOCK_MSGTYPE](clock=self.time(stamp_ns))
-            self._put('/clock', CLOCK_MSGTYPE, clock_msg, stamp_ns)
+            self._put('/clock', CLOCK_MSGTYPE, self.store.serialize_cdr(clock_msg,
+                                                                        CLOCK_MSGTYPE), stamp_ns)
             self._clock_ns = stamp_ns
-        self._put(topic, msgtype, msg, stamp_ns)
+        self._put(topic, msgtype, bytes(data) if data is not None else
+                  self.store.serialize_cdr(msg, msgtype), stamp_ns)
 
-    def _put(self, topic, msgtype, msg, stamp_ns):
+    def _put(self, topic, msgtype, data: bytes, stamp_ns):
         if topic not in self._connections:
             self._connections[topic] = self._writer.add_connection(topic, msgtype,
                                                                    typestore=self.store)
-        self._writer.write(self._connections[topic], stamp_ns,
-                           self.store.serialize_cdr(msg, msgtype))
+        self._writer.write(self._connections[topic], stamp_ns, data)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def time(self, stamp_ns: int):
