@@ -8,6 +8,7 @@ The image callback only converts and enqueues; a worker thread runs
 """
 
 from collections import deque
+import os
 import re
 import signal
 import sys
@@ -170,7 +171,8 @@ class VoNode(Node):
         self._worker = threading.Thread(target=self._work, name='vo_worker', daemon=True)
         self._worker.start()
         self._problems = _ProblemLog()
-        self._diag_window = (time.monotonic(), 0, 0, 0, 0)
+        self._last_restart = ''
+        self._diag_window = (time.monotonic(), 0, 0, 0, 0, 0)
         self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f'tracking on {self.device} '
                                f'({self.config.egomotion.iterations} egomotion passes, '
@@ -216,10 +218,10 @@ class VoNode(Node):
                 self._counters.dropped += 1
             self._waiting.append((msg, received))
             self._counters.last_problem = 'no camera_info received yet'
-            self.get_logger().warn(f'image held: no camera_info received yet on '
-                                   f'{self.resolve_topic_name("camera_info")} (keeping the '
-                                   f'last {self._waiting.maxlen} images until it arrives)',
-                                   throttle_duration_sec=5.0)
+            self.get_logger().warning(f'image held: no camera_info received yet on '
+                                      f'{self.resolve_topic_name("camera_info")} (keeping the '
+                                      f'last {self._waiting.maxlen} images until it arrives)',
+                                      throttle_duration_sec=5.0)
             return
         try:
             image = camera.undistort(conversions.image_to_array(msg))
@@ -271,9 +273,10 @@ class VoNode(Node):
     def _restart(self, reason: str):
         """Restart the tracker; the next pose continues from the last published one."""
         self._session.restart()
+        self._last_restart = reason
         self.get_logger().info(f'tracking restarted: {reason}')
 
-    def _report(self, message: str, level: str = 'warn'):
+    def _report(self, message: str, level: str = 'warning'):
         """Record ``message`` as the last problem and log it, one line per kind per 5 s."""
         self._counters.last_problem = message
         suppressed = self._problems.admit(message)
@@ -286,6 +289,7 @@ class VoNode(Node):
     def _process(self, stamp_ns, header, image, intrinsics, received):
         step = self._session.track(stamp_ns, image, intrinsics)
         if step.restarted:
+            self._last_restart = step.restarted
             self._report(f'{step.restarted}: restarting tracking')
         if step.status == REJECTED:
             self._counters.rejected += 1
@@ -351,18 +355,20 @@ class VoNode(Node):
     # -- diagnostics ----------------------------------------------------------------------
     def _publish_diagnostics(self):
         now = time.monotonic()
-        start, received0, processed0, rejected0, failed0 = self._diag_window
+        start, received0, processed0, rejected0, failed0, restarts0 = self._diag_window
         period = max(now - start, 1e-6)
         counters = self._counters
         fps_in = (counters.received - received0) / period
         fps_out = (counters.processed - processed0) / period
+        restarts = self._session.restarts
         self._diag_window = (now, counters.received, counters.processed, counters.rejected,
-                             counters.failed)
+                             counters.failed, restarts)
         latency = float(np.median(counters.latencies_ms)) if counters.latencies_ms else 0.0
         busy = self._busy_since
         stalled_s = now - busy if busy is not None else 0.0
         status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: visual odometry'
+        # The full name: two nodes (two cameras, two namespaces) must not look like one.
+        status.name = f'{self.get_fully_qualified_name()}: visual odometry'
         status.hardware_id = str(self.device)
         # Problems since the last report count even if good frames followed them.
         if not self._worker.is_alive() and not self._stopping:
@@ -377,6 +383,9 @@ class VoNode(Node):
         elif counters.rejected > rejected0:
             status.level = DiagnosticStatus.WARN
             status.message = f'rejecting input: {counters.last_problem}'
+        elif restarts > restarts0:  # a bag loop, a gap, a camera change or ~/reset
+            status.level = DiagnosticStatus.WARN
+            status.message = f'tracking restarted: {self._last_restart}'
         elif self._state != 'tracking' or counters.dropped:
             status.level = DiagnosticStatus.WARN
             status.message = self._state if self._state != 'tracking' else 'dropping frames'
@@ -389,7 +398,7 @@ class VoNode(Node):
                   'processed': str(counters.processed), 'dropped': str(counters.dropped),
                   'rejected': str(counters.rejected), 'failed': str(counters.failed),
                   'out_of_memory': str(counters.out_of_memory),
-                  'restarts': str(self._session.restarts), 'worker_busy_s': f'{stalled_s:.1f}',
+                  'restarts': str(restarts), 'worker_busy_s': f'{stalled_s:.1f}',
                   'latency_ms_median': f'{latency:.1f}',
                   'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
                   'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem}
@@ -399,14 +408,21 @@ class VoNode(Node):
         array.status = [status]
         self._diag_pub.publish(array)
 
-    def stop(self, timeout_s: float = 5.0):
-        """Stop the worker: it finishes the frame in hand, then exits."""
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Stop the worker: it finishes the frame in hand, then exits.
+
+        Waits up to ``timeout_s`` the first time (later calls do not wait again); returns
+        whether the worker has exited (False: a frame is still in hand and will be abandoned).
+        """
         if not hasattr(self, '_worker'):  # the constructor failed before starting it
-            return
+            return True
         with self._condition:
+            already = self._stopping
             self._stopping = True
             self._condition.notify_all()
-        self._worker.join(timeout_s)
+        if not already:
+            self._worker.join(timeout_s)
+        return not self._worker.is_alive()
 
     def destroy_node(self):
         """Stop the worker before the node goes."""
@@ -418,8 +434,10 @@ def main(args=None):
     """Run the node until SIGINT/SIGTERM (``ros2 run tcsfm_ros vo_node``).
 
     Both signals only set a flag (rclpy's own handler would chain to SIGTERM's default action
-    and kill the process); the spin loop sees it within 0.1 s, the worker finishes or abandons
-    the frame in hand, the node is destroyed and the process exits with 0.
+    and kill the process); the spin loop sees it within 0.1 s, the worker finishes the frame in
+    hand or, after 5 s, abandons it, the node is destroyed and the process exits with 0. An
+    abandoned frame leaves the worker inside torch: the process then ends with ``os._exit``
+    (output flushed), because finalising the interpreter under it aborts (SIGABRT).
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -445,8 +463,16 @@ def main(args=None):
         pass
     finally:
         executor.shutdown()
+        finished = node.stop()
+        if not finished:
+            node.get_logger().warning('shutting down with a frame still in hand after 5 s: '
+                                      'abandoning it (nothing more is published)')
         node.destroy_node()
         rclpy.try_shutdown()
+    if not finished:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 
