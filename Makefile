@@ -28,8 +28,16 @@ test: venv
 		ROS_DOMAIN_ID=$$(( $$$$ % 100 + 100 )) RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
 		$(VPY) -m pytest -q test'
 
+# The demo talks DDS (vo_node as its own process, the bag played into it): like the tests it
+# runs in a loopback-only network namespace, with its own ROS_DOMAIN_ID (200..229 from the
+# shell's pid; Fast DDS allows 0..232). tcsfm demo itself knows nothing of namespaces.
+# Options: make demo DEMO_ARGS='--model PATH --frames 300' DEMO_DOMAIN_ID=7
+DEMO_ARGS ?=
+DEMO_DOMAIN_ID ?= $$(( $$$$ % 30 + 200 ))
 demo: venv
-	$(VENV)/bin/tcsfm demo --out out/demo
+	unshare -rn sh -c 'ip link set lo up && \
+		ROS_DOMAIN_ID=$(DEMO_DOMAIN_ID) RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+		$(VENV)/bin/tcsfm demo --out out/demo $(DEMO_ARGS)'
 
 clean:
 	rm -rf build install log out *.egg-info
