@@ -29,7 +29,7 @@ def node_topics():
 
 
 def displays():
-    """Return the RViz displays (groups flattened) as dicts."""
+    """Return the parsed file and every display in it, groups flattened."""
     with open(RVIZ, encoding='utf-8') as handle:
         config = yaml.safe_load(handle)
     pending, flat = list(config['Visualization Manager']['Displays']), []
