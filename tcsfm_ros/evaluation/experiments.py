@@ -741,7 +741,7 @@ def _plot_frame_skip(plt, series):
 
 def perturbation(model: Model, pairs: Sequence[Pair],
                  forward_offsets_m: Sequence[float] = (-1.0, -0.5, 0.0, 0.5, 1.0),
-                 yaw_offsets_deg: Sequence[float] = (-4.0, -2.0, 0.0, 2.0, 4.0),
+                 yaw_offsets_deg: Sequence[float] = (-2.0, -1.0, 0.0, 1.0, 2.0),
                  iterations: int = 8,
                  progress: Optional[Callable[[str], None]] = None) -> ExperimentResult:
     """Start the iterative egomotion from a perturbed initial pose; error after every pass.
@@ -1078,7 +1078,7 @@ class Settings:
     pft_epochs: Optional[int] = None
     perturbation_iterations: int = 8
     forward_offsets_m: Tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
-    yaw_offsets_deg: Tuple[float, ...] = (-4.0, -2.0, 0.0, 2.0, 4.0)
+    yaw_offsets_deg: Tuple[float, ...] = (-2.0, -1.0, 0.0, 1.0, 2.0)
     scales: Tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)
     reference_pairs: int = 4
     curve_pairs: int = 8
