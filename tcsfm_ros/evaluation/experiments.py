@@ -303,13 +303,16 @@ def load_model(path: PathLike, name: Optional[str] = None, device='cpu',
                preset: Optional[str] = None) -> Model:
     """Load a checkpoint (:func:`tcsfm_ros.core.checkpoint.load_checkpoint`) as a :class:`Model`.
 
-    The default name is ``<trained iterations>-iter (<file>)``.
+    The default name is ``<trained iterations>-iter (step <training step>)``, or with the
+    file name when the checkpoint records no step.
     """
     checkpoint = load_checkpoint(path, preset)
     depth, egomotion = checkpoint.networks(device)
     config = checkpoint.config
     if name is None:
-        name = f'{config.egomotion.iterations}-iter ({Path(path).name})'
+        step = checkpoint.metadata.get('step')
+        where = f'step {step}' if isinstance(step, int) else Path(path).name
+        name = f'{config.egomotion.iterations}-iter ({where})'
     return Model(name, config, depth, egomotion)
 
 
