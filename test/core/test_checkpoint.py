@@ -419,3 +419,28 @@ def test_newer_version_is_refused(tmp_path):
         load_checkpoint(path)
     _assert_names_file(error, path)
     assert 'version 2' in str(error.value)
+
+
+@pytest.mark.parametrize('layout', ['legacy_pickle', 'training_state'])
+def test_malicious_legacy_pickle_and_training_state_are_refused(tmp_path, layout):
+    """A bare pickle (no torch zip) and a resume state file are refused the same way."""
+    import pickle
+    from tcsfm_ros.training.state import load_resume, state_path
+    marker = tmp_path / 'marker'
+    if layout == 'legacy_pickle':
+        path = tmp_path / 'evil.pt'
+        with open(path, 'wb') as handle:
+            pickle.dump({'format': 'tcsfm_ros.checkpoint', 'payload': _WritesMarker(marker)},
+                        handle, protocol=2)
+        with pytest.raises(CheckpointError) as error:
+            load_checkpoint(path)
+        _assert_names_file(error, path)
+    else:
+        path = tmp_path / 'last.pt'
+        save_checkpoint(path, Config(model=SMALL), *build_networks(SMALL), metadata={'step': 1})
+        torch.save({'format': 'x', 'payload': _WritesMarker(marker)}, state_path(path))
+        with pytest.raises(CheckpointError) as error:
+            load_resume(path)
+        _assert_names_file(error, state_path(path))
+    assert 'Unsupported global' in str(error.value) or 'refused for safety' in str(error.value)
+    assert not marker.exists(), 'loading ran the payload'
