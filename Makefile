@@ -39,6 +39,14 @@ demo: venv
 		ROS_DOMAIN_ID=$(DEMO_DOMAIN_ID) RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
 		$(VENV)/bin/tcsfm demo --out out/demo $(DEMO_ARGS)'
 
+# Benchmarks: writes benchmarks/results.{json,md}. tcsfm bench runs its ROS 2 section (vo_node
+# over DDS) in its own loopback-only namespace (unshare -rn, ROS_DOMAIN_ID 93); the rest is
+# ROS-free. Run it on an otherwise idle machine. Options: make bench BENCH_ARGS='--quick'
+BENCH_ARGS ?=
+.PHONY: bench
+bench: venv
+	$(VENV)/bin/tcsfm bench $(BENCH_ARGS)
+
 clean:
 	rm -rf build install log out *.egg-info
 	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +

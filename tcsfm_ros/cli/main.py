@@ -6,7 +6,7 @@ from pathlib import Path
 import sys
 
 from tcsfm_ros import __version__
-from tcsfm_ros.cli import convert, experiment, export, play, replay, synth, train
+from tcsfm_ros.cli import bench, convert, experiment, export, play, replay, synth, train
 
 
 def _demo(args) -> int:
@@ -156,7 +156,7 @@ def build_parser():
     overfit.add_argument('--seed', type=int, default=0,
                          help='scene and weight seed (default 0)')
     overfit.set_defaults(handler=_overfit)
-    for module in (synth, convert, train, export, replay, play, experiment):
+    for module in (synth, convert, train, export, replay, play, experiment, bench):
         module.add_parser(commands)
     return parser
 

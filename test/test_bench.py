@@ -1,0 +1,142 @@
+"""``tcsfm bench --quick``: every section present, numbers finite, ratios from its own timings.
+
+Not a timing assertion: the machine's speed is not under test, the benchmark's bookkeeping is.
+"""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from tcsfm_ros.cli import bench
+from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
+from tcsfm_ros.core.config import Config, EgomotionConfig, ModelConfig
+
+TINY = ModelConfig(image_height=64, image_width=192, encoder_width=8,
+                   egomotion_channels=(8,) * 7)
+
+
+def _finite_numbers(value, where='results'):
+    """Yield ``(path, number)`` for every number in a nested JSON value."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return
+    if isinstance(value, (int, float)):
+        yield where, value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _finite_numbers(item, f'{where}.{key}')
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from _finite_numbers(item, f'{where}[{index}]')
+
+
+@pytest.fixture(scope='module')
+def quick(tmp_path_factory):
+    folder = tmp_path_factory.mktemp('bench')
+    config = Config(model=TINY, egomotion=EgomotionConfig(iterations=4))
+    model = folder / 'tiny.pt'
+    save_checkpoint(model, config, *build_networks(TINY))
+    command = [sys.executable, '-m', 'tcsfm_ros.cli.bench', '--quick', '--threads', '1',
+               '--model', str(model), '--out', str(folder / 'out')]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=1500)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    results = json.loads((folder / 'out' / 'results_quick.json').read_text())
+    markdown = (folder / 'out' / 'results_quick.md').read_text()
+    return results, markdown
+
+
+def test_every_section_is_there_with_finite_numbers(quick):
+    results, markdown = quick
+    for section in bench.SECTIONS:
+        assert section in results, section
+        assert 'skipped' not in results[section], results[section]
+    numbers = list(_finite_numbers({k: results[k] for k in bench.SECTIONS}))
+    assert len(numbers) > 200
+    bad = [(path, value) for path, value in numbers if not math.isfinite(value)
+           and not path.endswith(('t_err_percent', 'r_err_deg_per_100m'))]
+    assert not bad, bad[:10]
+    for heading in ('## Targets', '## Latency and throughput', '## GPU', '## Node overhead',
+                    '## Accuracy'):
+        assert heading in markdown
+    assert 'not measured yet' in markdown  # no GPU figures committed in this temp folder
+
+
+def test_speed_figures_and_ratios_come_from_the_reported_timings(quick):
+    results, _ = quick
+    speed = results['speed']
+    assert speed['threads'] == 1
+    reference = speed['references']['float32_256']
+    assert reference['gflops_per_s'] == pytest.approx(
+        reference['flops'] / (reference['median_ms'] * 1e6))
+    for run in speed['runs']:
+        stages, derived = run['stages'], run['derived']
+        frame = stages['depth_plus_egomotion_fwd_inv']
+        assert set(frame) == {str(p) for p in bench.PASSES}
+        for stats in list(frame.values()) + [stages['depth_forward'], stages['pft_epoch']]:
+            assert 0 < stats['min_ms'] <= stats['median_ms'] <= stats['p90_ms']
+        assert derived['four_over_one_depth_plus_egomotion'] == pytest.approx(
+            frame['4']['median_ms'] / frame['1']['median_ms'])
+        assert derived['pft_epoch_over_four_pass_forward'] == pytest.approx(
+            stages['pft_epoch']['median_ms'] / frame['4']['median_ms'])
+        ego = stages['egomotion_passes_fwd_inv']
+        assert derived['four_over_one_egomotion_only'] == pytest.approx(
+            ego['4']['median_ms'] / ego['1']['median_ms'])
+        flops = run['flops_per_frame']
+        assert flops['1'] < flops['2'] < flops['4'] < flops['8']  # one more pass, more FLOPs
+        for passes in flops:
+            t = derived['throughput'][passes]
+            rate = flops[passes] / (frame[passes]['median_ms'] * 1e6)
+            assert t['gflops_per_s'] == pytest.approx(rate)
+            assert t['fraction_of_reference'] == pytest.approx(rate / reference['gflops_per_s'])
+        assert derived['paper_four_over_one'] == pytest.approx(27 / 18)
+        assert derived['paper_pft_epoch_over_four_pass'] == pytest.approx(32 / 27)
+        variants = run['variants_depth_plus_4_pass']
+        base = variants[0]['median_ms']
+        for row in variants:
+            assert row['speedup_vs_before'] == pytest.approx(base / row['median_ms'])
+        assert 'Adam step' in stages['pft_epoch']['contains']
+
+
+def test_verdicts_restate_the_measured_ratios(quick):
+    results, _ = quick
+    by_name = {row['what']: row for row in results['verdicts']}
+    run = results['speed']['runs'][0]
+    four_over_one = by_name[f'4-pass / 1-pass depth + egomotion cost ({run["label"]})']
+    assert four_over_one['value'] == pytest.approx(
+        run['derived']['four_over_one_depth_plus_egomotion'])
+    assert four_over_one['met'] == (four_over_one['value'] <= bench.TARGETS['four_over_one_max'])
+    assert any(row['what'].startswith('GPU') and row['value'] is None
+               for row in results['verdicts'])
+    node_rows = [row for row in results['verdicts'] if row['what'].startswith('node overhead')]
+    assert len(node_rows) == 2  # latest and all
+
+
+def test_node_figures_are_consistent(quick):
+    results, _ = quick
+    for label, node in results['node'].items():
+        assert set(node['modes']) == {'latest', 'all'}
+        for mode, figures in node['modes'].items():
+            assert figures['latency_frames'] >= 2, (mode, figures)
+            assert figures['end_to_end']['median_ms'] > 0
+            assert figures['overhead_fraction_of_tracker'] == pytest.approx(
+                figures['overhead']['median_ms'] / figures['tracker_in_node']['median_ms'])
+            sustained = figures['sustained']
+            assert sustained['odometry_out'] <= sustained['published']
+        # reliable keep-all: nothing may be lost in `all` mode.
+        all_mode = node['modes']['all']['sustained']
+        assert all_mode['odometry_out'] == all_mode['published']
+
+
+def test_accuracy_has_model_modes_and_baselines(quick):
+    results, _ = quick
+    sequences = results['accuracy']['sequences']
+    assert any(name.startswith('KITTI') for name in sequences)
+    assert any(name.startswith('held-out') for name in sequences)
+    for rows in sequences.values():
+        assert {'model, 4 passes', 'model, 1 pass', 'model, 4 passes + PFT', 'zero motion',
+                'constant velocity (GT first-pair motion)',
+                'ORB VO + camera-height scale'} <= set(rows)
+        for row in rows.values():
+            assert math.isfinite(row['none']['ate_m']) and row['none']['ate_m'] >= 0
