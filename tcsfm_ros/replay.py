@@ -80,6 +80,18 @@ class ReplayError(RuntimeError):
     """Replay cannot start or finish; the message says what to change."""
 
 
+class ReplayStopped(ReplayError):
+    """The bag broke partway (truncated, a corrupt chunk or page); the message names it.
+
+    Every output was written for the messages before the break: ``result`` is the
+    :class:`ReplayResult` of those (its last record is the gap that says where reading stopped).
+    """
+
+    def __init__(self, message: str, result: 'ReplayResult'):
+        super().__init__(message)
+        self.result = result
+
+
 # --- model, device, config ----------------------------------------------------------------------
 
 def find_default_model() -> Optional[Path]:
@@ -501,6 +513,8 @@ def replay(bag, out, *, image_topic: Optional[str] = None, info_topic: Optional[
 
     Raises:
         ReplayError: no model, bad arguments, existing outputs.
+        ReplayStopped: the bag broke partway; raised after every output was written for the
+            messages before the break (``error.result``).
         BagError: the bag or a chosen topic cannot be used (before any frame is processed).
         CheckpointError, ConfigError: the model or an override is unusable.
 
@@ -559,6 +573,7 @@ def _run(reader, out, image_topic, info_topic, gt_poses, gt_topic, gt_parent, gt
     frame_ids: Dict[int, Tuple[str, np.ndarray]] = {}
     started = time.perf_counter()
     wall_ms: List[float] = []
+    stopped: Optional[FrameError] = None
     bar = tqdm(total=reader.message_count(topic), unit='frame', desc=f'replay {topic}',
                disable=not progress, dynamic_ncols=True)
 
@@ -588,6 +603,7 @@ def _run(reader, out, image_topic, info_topic, gt_poses, gt_topic, gt_parent, gt
                 records.append(record)
                 bar.update(1)
                 if item.fatal:
+                    stopped = item
                     break
                 continue
             record = FrameRecord(item.index, item.stamp_ns)
@@ -654,9 +670,17 @@ def _run(reader, out, image_topic, info_topic, gt_poses, gt_topic, gt_parent, gt
             record.status = 'gap'
             record.reason = record.reason or 'no estimate (lost in a tracking restart)'
     gt, gt_source = _ground_truth(reader, records, gt_poses, gt_topic, gt_parent, gt_child)
-    return write_results(out, reader.path, topic, records, gt, gt_source, gt_frame,
-                         tracker.base_T_camera, config, model_path, device, restarts, wall_ms,
-                         wall_s, dict(outputs.bag.counts), outputs.previews)
+    extra = None if stopped is None else {'stopped': {
+        'index': stopped.index, 'stamp_ns': stopped.stamp_ns, 'reason': stopped.reason}}
+    result = write_results(out, reader.path, topic, records, gt, gt_source, gt_frame,
+                           tracker.base_T_camera, config, model_path, device, restarts, wall_ms,
+                           wall_s, dict(outputs.bag.counts), outputs.previews, extra=extra)
+    if stopped is not None:
+        raise ReplayStopped(
+            f'{reader.path}: reading stopped at image message {stopped.index} of {topic}: '
+            f'{stopped.reason}; the {len(records) - 1} image messages before it were replayed '
+            f'({len(result.tracked)} tracked) and their outputs written to {out}', result)
+    return result
 
 
 def write_results(out, bag_path, topic, records: List[FrameRecord],

@@ -18,6 +18,11 @@ is zero). Decoding problems raise :class:`BagError` naming the bag, topic and me
 after every earlier frame was delivered. An MCAP file cut short (rosbags refuses it: its
 summary is gone) is read again record by record with the ``mcap`` stream reader; the complete
 leading messages are delivered and then a :class:`BagError` says where the bag is truncated.
+A sqlite3 file with a damaged page (rosbags refuses it: it counts every message on opening) is
+read row by row the same way, up to the damaged page. A corrupt MCAP chunk (bad framing or
+compression, a checksum mismatch where the writer stored one) ends reading the same way after
+the chunks before it; rosbags writes no chunk checksums, so overwritten pixel bytes inside an
+intact chunk are not detectable and are decoded as they are.
 
 Writing (:func:`write_bag`): a rosbag2 folder (MCAP by default, sqlite3 optional, metadata
 version 8, message definitions embedded) with ``sensor_msgs/msg/Image``,
@@ -32,10 +37,12 @@ and TF; ``/clock`` as the stamps advance).
 """
 
 from bisect import bisect_right
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 import re
 import shutil
+import sqlite3
 import struct
 from typing import Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 
@@ -346,22 +353,10 @@ class _McapStreamSource:
         self.typestore = self._build_typestore(schemas)
 
     def _build_typestore(self, schemas):
-        typs = {}
-        for schema in schemas.values():
-            text = schema.data.decode('utf-8', errors='replace')
-            if schema.encoding == 'ros2msg':
-                typs.update(get_types_from_msg(text, schema.name))
-            elif schema.encoding == 'ros2idl':
-                separator = '=' * 80 + '\n'
-                parts = text.split(separator)[1:] if text.startswith(separator + 'IDL: ') \
-                    else ['IDL: \n' + text]
-                for part in parts:
-                    typs.update(get_types_from_idl(part.split('\n', 1)[1]))
-        if any(msgtype not in typs for _, msgtype in self.topics):
-            typs = {**_newest_typestore().fielddefs, **typs}
-        store = get_typestore(Stores.EMPTY)
-        store.register(typs)
-        return store
+        definitions = {schema.name: (schema.encoding,
+                                     schema.data.decode('utf-8', errors='replace'))
+                       for schema in schemas.values()}
+        return _typestore(definitions, [msgtype for _, msgtype in self.topics])
 
     def messages(self, topics: Sequence[str]) -> Iterator[Tuple[str, str, int, bytes]]:
         for number, path in enumerate(self.files[:self._last_file + 1]):
@@ -380,6 +375,96 @@ class _McapStreamSource:
 
     def close(self):
         pass
+
+
+class _Sqlite3StreamSource:
+    """Row-by-row reading of rosbag2 sqlite3 files that SQLite reports as damaged.
+
+    rosbags counts every message when it opens a ``.db3``, so one damaged page makes the whole
+    bag unreadable. This reads the ``topics`` table, then the messages in the order they were
+    written (rowid) up to the first damaged page: the leading messages are delivered and
+    ``truncation`` says where and why reading stopped. The files are scanned once on
+    construction; ``messages`` re-reads them the same way.
+    """
+
+    _QUERY = 'SELECT topic_id, timestamp, data FROM messages ORDER BY id'
+
+    def __init__(self, files: Sequence[Path]):
+        self.files = list(files)
+        self._topics: Dict[Tuple[int, int], Tuple[str, str]] = {}
+        self.message_count = 0
+        self.truncation: Optional[str] = None
+        self.valid = False
+        self._last_file = len(self.files) - 1
+        definitions = {}
+        for number, path in enumerate(self.files):
+            try:
+                with closing(self._connect(path)) as db:
+                    for topic_id, name, msgtype, serialization in db.execute(
+                            'SELECT id, name, type, serialization_format FROM topics'):
+                        if serialization == 'cdr':
+                            self._topics[(number, topic_id)] = (name, msgtype)
+                    self.valid = True
+                    tables = {row[0] for row in db.execute(
+                        "SELECT name FROM sqlite_master WHERE type = 'table'")}
+                    if 'message_definitions' in tables:
+                        for name, encoding, text in db.execute(
+                                'SELECT topic_type, encoding, encoded_message_definition '
+                                'FROM message_definitions'):
+                            definitions[name] = (encoding, text)
+                    for _ in db.execute(self._QUERY):
+                        self.message_count += 1
+            except sqlite3.DatabaseError as err:
+                self.truncation = (f'{path.name} is damaged after message {self.message_count} '
+                                   f'({type(err).__name__}: {err})')
+                self._last_file = number
+                break
+        self.topics = sorted(set(self._topics.values()))
+        self.typestore = _typestore(definitions, [m for _, m in self.topics])
+
+    @staticmethod
+    def _connect(path: Path):
+        return sqlite3.connect(f'file:{path}?mode=ro&immutable=1', uri=True)
+
+    def messages(self, topics: Sequence[str]) -> Iterator[Tuple[str, str, int, bytes]]:
+        for number, path in enumerate(self.files[:self._last_file + 1]):
+            try:
+                with closing(self._connect(path)) as db:
+                    for topic_id, stamp, data in db.execute(self._QUERY):
+                        topic = self._topics.get((number, topic_id))
+                        if topic is not None and topic[0] in topics:
+                            yield topic[0], topic[1], int(stamp), bytes(data)
+            except sqlite3.DatabaseError:
+                return
+
+    def deserialize(self, raw, msgtype: str):
+        return self.typestore.deserialize_cdr(raw, msgtype)
+
+    def close(self):
+        pass
+
+
+def _typestore(definitions: Dict[str, Tuple[str, str]], msgtypes: Sequence[str]):
+    """Build a typestore from ``{msgtype: (encoding, text)}`` message definitions.
+
+    ``ros2msg`` and ``ros2idl`` definitions are used; the newest ROS 2 definitions fill in any
+    message type the bag does not define.
+    """
+    typs = {}
+    for name, (encoding, text) in definitions.items():
+        if encoding == 'ros2msg':
+            typs.update(get_types_from_msg(text, name))
+        elif encoding == 'ros2idl':
+            separator = '=' * 80 + '\n'
+            parts = text.split(separator)[1:] if text.startswith(separator + 'IDL: ') \
+                else ['IDL: \n' + text]
+            for part in parts:
+                typs.update(get_types_from_idl(part.split('\n', 1)[1]))
+    if any(msgtype not in typs for msgtype in msgtypes):
+        typs = {**_newest_typestore().fielddefs, **typs}
+    store = get_typestore(Stores.EMPTY)
+    store.register(typs)
+    return store
 
 
 def _storage_files(path: Path, suffix: str) -> List[Path]:
@@ -411,6 +496,11 @@ def _open_source(path: Path):
     mcap_files = _storage_files(target, '.mcap')
     if mcap_files:
         source = _McapStreamSource(mcap_files)
+        if source.valid and source.truncation is not None and source.topics:
+            return source
+    sqlite_files = _storage_files(target, '.db3')
+    if sqlite_files:
+        source = _Sqlite3StreamSource(sqlite_files)
         if source.valid and source.truncation is not None and source.topics:
             return source
     raise BagError(path, f'cannot read bag ({first_error})')
@@ -463,8 +553,13 @@ class BagReader:
     def _topics_of(self, msgtypes) -> List[str]:
         return sorted(t for t, m in self._open().topics if m in msgtypes)
 
-    def _messages(self, topic: str, raise_on_truncation: bool = True):
-        """Yield ``(index, msgtype, bag_time_ns, msg)`` for one topic, in bag order."""
+    def _messages(self, topic: str, raise_on_truncation: bool = True,
+                  raise_on_storage_error: bool = True):
+        """Yield ``(index, msgtype, bag_time_ns, msg)`` for one topic, in bag order.
+
+        A storage error (a corrupt chunk or page) raises :class:`BagError`, or just ends the
+        messages without ``raise_on_storage_error``.
+        """
         source = self._open()
         index = 0
         stream = source.messages([topic])
@@ -474,6 +569,8 @@ class BagReader:
             except StopIteration:
                 break
             except Exception as err:  # noqa: B902 - storage errors of any kind
+                if not raise_on_storage_error:
+                    return
                 raise BagError(self.path, f'bag unreadable after the previous message '
                                f'({type(err).__name__}: {err})', topic, index) from err
             _, msgtype, bag_time, raw = item
@@ -485,7 +582,7 @@ class BagReader:
             yield index, msgtype, bag_time, msg
             index += 1
         if raise_on_truncation and source.truncation is not None:
-            raise BagError(self.path, f'the bag is truncated after message '
+            raise BagError(self.path, f'the bag is truncated or damaged after message '
                            f'{source.message_count} ({source.truncation}); the {index} '
                            'earlier messages of this topic were delivered', topic, index)
 
@@ -526,9 +623,19 @@ class BagReader:
 
     def camera_infos(self, topic: str) -> List[CameraInfoData]:
         """Return every CameraInfo of ``topic`` that was recorded, in bag order."""
+        return self._camera_infos(topic, complete=True)
+
+    def _camera_infos(self, topic: str, complete: bool) -> List[CameraInfoData]:
+        """Return the CameraInfos of ``topic``; without ``complete``, those before a break.
+
+        The image iterators read the CameraInfos first: where the bag breaks (a corrupt chunk
+        or page) they keep those before the break, so that the frames before it are still
+        delivered and the image stream reports the break itself.
+        """
         self._require_topic(topic, (CAMERA_INFO_MSGTYPE,))
         infos = []
-        for index, _, bag_time, msg in self._messages(topic, raise_on_truncation=False):
+        for index, _, bag_time, msg in self._messages(topic, raise_on_truncation=False,
+                                                      raise_on_storage_error=complete):
             try:
                 infos.append(_camera_info_from_msg(msg, bag_time))
             except (AttributeError, ValueError) as err:
@@ -552,7 +659,7 @@ class BagReader:
         """
         image_topic = self._pick_image_topic(image_topic)
         info_topic = self._pick_info_topic(image_topic, info_topic)
-        infos = self.camera_infos(info_topic) if info_topic else []
+        infos = self._camera_infos(info_topic, complete=False) if info_topic else []
         # Latest CameraInfo at or before a stamp: stable sort keeps bag order among equals.
         infos = sorted(infos, key=lambda info: info.stamp_ns)
         return self._frames(image_topic, infos)
@@ -584,7 +691,7 @@ class BagReader:
         """
         image_topic = self._pick_image_topic(image_topic)
         info_topic = self._pick_info_topic(image_topic, info_topic)
-        infos = self.camera_infos(info_topic) if info_topic else []
+        infos = self._camera_infos(info_topic, complete=False) if info_topic else []
         infos = sorted(infos, key=lambda info: info.stamp_ns)
         return _iterate_with_errors(self, image_topic, infos)
 
@@ -1027,8 +1134,8 @@ def _iterate_with_errors(reader, topic: str, infos: List[CameraInfoData]) -> Ite
                           camera_info=info, source_encoding=str(source_encoding))
         index += 1
     if source.truncation is not None:
-        yield FrameError(index, int(bag_time), topic, f'the bag is truncated after message '
-                         f'{source.message_count} ({source.truncation})', fatal=True)
+        yield FrameError(index, int(bag_time), topic, f'the bag is truncated or damaged after '
+                         f'message {source.message_count} ({source.truncation})', fatal=True)
 
 
 # --- writing arbitrary messages ---------------------------------------------------------------

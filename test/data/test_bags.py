@@ -652,3 +652,155 @@ def test_unreadable_bags_name_the_path(tmp_path):
     empty.mkdir()
     with pytest.raises(BagError, match='no metadata.yaml'):
         BagReader(empty)
+
+
+# --- corrupt storage: stop with a clear error, keep everything before it --------------------
+
+CORRUPT_FRAMES = 300  # about 110 frames of 32x96 rgb8 per 1 MiB MCAP chunk: three chunks
+CORRUPT_INTRINSICS = Intrinsics(50.0, 50.0, 47.5, 15.5, 96, 32)
+
+
+def _small_bag(path, storage):
+    rng = np.random.default_rng(3)
+    frames = [CameraFrame(i, 1_000_000_000 + i * 100_000_000,
+                          rng.integers(0, 256, (32, 96, 3), dtype=np.uint8), 'rgb8', 'cam',
+                          CORRUPT_INTRINSICS) for i in range(CORRUPT_FRAMES)]
+    write_bag(path, frames, frame_id='cam', storage=storage)
+    return frames
+
+
+def _corrupt_second_mcap_chunk(path):
+    """Overwrite the start of the second chunk's records; return that chunk's first stamp."""
+    target = next(path.glob('*.mcap'))
+    with open(target, 'rb') as handle:
+        chunks = sorted(make_reader(handle).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3 and all(c.compression == '' for c in chunks)
+    second = chunks[1]
+    records = second.chunk_start_offset + 9 + 40 + len(second.compression)
+    data = bytearray(target.read_bytes())
+    data[records:records + 16] = b'\xff' * 16
+    target.write_bytes(bytes(data))
+    return second.message_start_time
+
+
+def _damage_middle_sqlite_page(path, kind='leaf'):
+    """Fill the first page past the middle of the file of ``kind`` with 0xff bytes.
+
+    ``leaf``: a table b-tree leaf (page type 0x0d; messages' rows); ``overflow``: a page that
+    continues a message's data and is not its last (its first 4 bytes, the number of the next
+    page, become 0xffffffff). Overwriting only the data of a last overflow page would go
+    unnoticed: rosbag2's sqlite3 storage keeps no checksums.
+    """
+    target = next(path.glob('*.db3'))
+    data = bytearray(target.read_bytes())
+    page = int.from_bytes(data[16:18], 'big')
+    assert page >= 512
+    pages = len(data) // page
+    for offset in range((len(data) // 2) // page * page, len(data), page):
+        following = int.from_bytes(data[offset:offset + 4], 'big')
+        if (kind == 'leaf' and data[offset] == 0x0d) or (
+                kind == 'overflow' and data[offset] == 0 and 0 < following <= pages):
+            data[offset:offset + page] = b'\xff' * page
+            target.write_bytes(bytes(data))
+            return
+    raise AssertionError(f'no {kind} page past the middle of {target}')
+
+
+def test_corrupt_mcap_chunk_keeps_the_frames_of_the_chunks_before_it(tmp_path):
+    intact = _small_bag(tmp_path / 'bag', 'mcap')
+    broken_at = _corrupt_second_mcap_chunk(tmp_path / 'bag')
+    before = [f for f in intact if f.stamp_ns < broken_at]
+    assert 50 < len(before) < CORRUPT_FRAMES // 2
+    delivered = []
+    with BagReader(tmp_path / 'bag') as reader:
+        with pytest.raises(BagError, match='bag unreadable after the previous message') as caught:
+            for frame in reader.frames():
+                delivered.append(frame)
+        items = list(reader.frames_with_errors())
+    assert str(tmp_path / 'bag') in str(caught.value)
+    assert caught.value.index == len(before) and f'message index {len(before)}' in str(
+        caught.value)
+    assert [(f.index, f.stamp_ns) for f in delivered] == [(f.index, f.stamp_ns) for f in before]
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(delivered, before))
+    assert all(f.intrinsics == CORRUPT_INTRINSICS for f in delivered)
+    *frames, last = items
+    assert len(frames) == len(before) and not any(hasattr(f, 'reason') for f in frames)
+    assert last.fatal and last.index == len(before) and 'unreadable' in last.reason
+
+
+@pytest.mark.parametrize('kind', ['leaf', 'overflow'])
+def test_damaged_sqlite_page_keeps_the_messages_before_it(tmp_path, kind):
+    intact = _small_bag(tmp_path / 'bag', 'sqlite3')
+    _damage_middle_sqlite_page(tmp_path / 'bag', kind)
+    delivered = []
+    with BagReader(tmp_path / 'bag') as reader:
+        # A damaged leaf fails rosbags' message count: the bag is read row by row instead.
+        assert reader.truncated == (kind == 'leaf')
+        with pytest.raises(BagError, match='damaged after message' if kind == 'leaf' else
+                           'bag unreadable after the previous message') as caught:
+            for frame in reader.frames():
+                delivered.append(frame)
+    assert str(tmp_path / 'bag') in str(caught.value)
+    assert 'malformed' in str(caught.value)
+    assert 10 < len(delivered) < CORRUPT_FRAMES
+    assert caught.value.index == len(delivered)
+    for a, b in zip(delivered, intact):
+        assert (a.index, a.stamp_ns) == (b.index, b.stamp_ns)
+        assert np.array_equal(a.image, b.image) and a.intrinsics == CORRUPT_INTRINSICS
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_replay_of_a_corrupt_bag_stops_naming_it_and_keeps_what_came_before(tmp_path, capsys,
+                                                                            storage):
+    import argparse
+    import json
+    import torch
+    from tcsfm_ros.cli import replay as replay_cli
+    from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
+    from tcsfm_ros.core.config import Config, ModelConfig
+    from tcsfm_ros.evaluation.trajectory import read_kitti
+    from tcsfm_ros.replay import replay, ReplayError, ReplayStopped
+
+    bag = tmp_path / 'bag'
+    _small_bag(bag, storage)
+    if storage == 'mcap':
+        _corrupt_second_mcap_chunk(bag)
+    else:
+        _damage_middle_sqlite_page(bag)
+    with BagReader(bag) as reader:
+        readable = sum(not hasattr(item, 'reason') for item in reader.frames_with_errors())
+    model = ModelConfig(image_height=32, image_width=96, encoder_width=8,
+                        egomotion_channels=(8, 8, 16, 16, 32, 32, 32))
+    torch.manual_seed(0)
+    with pytest.raises(ReplayStopped) as caught:
+        replay(bag, tmp_path / 'out', networks=build_networks(model), config=Config(model=model),
+               overrides={'egomotion.iterations': 1, 'scale.mode': 'fixed'}, device='cpu',
+               progress=False, preview_every=0, video=False)
+    message = str(caught.value)
+    assert str(bag) in message and f'image message {readable}' in message
+    assert f'{readable} image messages before it were replayed' in message
+    result = caught.value.result
+    assert len(result.frames) == readable + 1 and len(result.tracked) == readable
+    assert result.frames[-1].status == 'gap' and result.frames[-1].reason
+    out = tmp_path / 'out'
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['tracked'] == readable and metrics['stopped']['index'] == readable
+    assert read_kitti(out / 'odom_T_base.kitti.txt').shape == (readable, 4, 4)
+    assert len((out / 'frames.csv').read_text().splitlines()) == readable + 2
+    with BagReader(out / 'bag') as reader:
+        assert len(reader.poses('/odom')) == readable
+    if storage != 'mcap':
+        return
+    # The command line says so and exits non-zero (once: replays are slow on a busy machine).
+    checkpoint = tmp_path / 'tiny.pt'
+    save_checkpoint(checkpoint, Config(model=model), *build_networks(model))
+    parser = argparse.ArgumentParser()
+    replay_cli.add_parser(parser.add_subparsers())
+    args = parser.parse_args(['replay', str(bag), '--out', str(tmp_path / 'cli'), '--model',
+                              str(checkpoint), '--set', 'egomotion.iterations=1',
+                              'scale.mode=fixed', '--device', 'cpu', '--quiet', '--no-video'])
+    assert issubclass(ReplayStopped, ReplayError)
+    assert args.handler(args) == 2
+    assert f'tcsfm replay: {bag}: reading stopped' in capsys.readouterr().err
+    assert (tmp_path / 'cli' / 'metrics.json').is_file()
