@@ -673,8 +673,10 @@ def test_sigterm_while_a_frame_is_in_hand_shuts_down_cleanly(checkpoint):
 
 # --- long run ---------------------------------------------------------------------------------
 
-SOAK_FRAMES = 5000
-BAD_EVERY = 500  # every 500th message is a bad one (a truncated image, then a duplicate stamp)
+# 5,000 in CI; TCSFM_SOAK_FRAMES changes it for a quick local look (memory is then compared
+# between frame N/5 and N, latency between frames N/10..N/5 and the last N/10).
+SOAK_FRAMES = int(os.environ.get('TCSFM_SOAK_FRAMES', '5000'))
+BAD_EVERY = 500  # every 500th frame is followed by a truncated image and a duplicate stamp
 
 
 def _rss_mb() -> float:
@@ -706,8 +708,11 @@ def test_soak_5000_frames_memory_path_and_latency_stay_bounded(tmp_path):
     def on_odometry(stamp_ns):
         latencies.append(time.monotonic() - sent_at.pop(stamp_ns))
         arrived.release()
-        if h.odometry_count in (1000, SOAK_FRAMES):
+        if h.odometry_count in (SOAK_FRAMES // 5, SOAK_FRAMES):
             rss[h.odometry_count] = _rss_mb()
+        if h.odometry_count % 500 == 0:
+            print(f'soak: {h.odometry_count} frames, {time.monotonic() - started:.0f} s',
+                  file=sys.stderr)
 
     h.on_odometry = on_odometry
     window = 4  # frames in flight: latency measures the node, not a backlog
@@ -734,16 +739,17 @@ def test_soak_5000_frames_memory_path_and_latency_stay_bounded(tmp_path):
         time.sleep(0.5)
         counters = h.node._counters
         assert h.odometry_count == SOAK_FRAMES and counters.processed == SOAK_FRAMES
-        assert counters.rejected == 2 * (SOAK_FRAMES // BAD_EVERY)
+        assert counters.rejected == 2 * (SOAK_FRAMES // BAD_EVERY)  # and nothing else
         assert counters.dropped == 0 and counters.failed == 0
         assert not h.odometry, 'a non-finite Odometry was published'
-        growth = rss[SOAK_FRAMES] - rss[1000]
-        early = float(np.median(latencies[500:1000]))
-        late = float(np.median(latencies[-500:]))
-        report = (f'{SOAK_FRAMES} frames in {elapsed:.0f} s; RSS {rss[1000]:.1f} MB at frame '
-                  f'1000, {rss[SOAK_FRAMES]:.1f} MB at frame {SOAK_FRAMES} ({growth:+.1f} MB); '
-                  f'median latency {1e3 * early:.1f} ms (frames 500-1000), {1e3 * late:.1f} ms '
-                  '(last 500)')
+        first = SOAK_FRAMES // 5
+        growth = rss[SOAK_FRAMES] - rss[first]
+        early = float(np.median(latencies[SOAK_FRAMES // 10:first]))
+        late = float(np.median(latencies[-(SOAK_FRAMES // 10):]))
+        report = (f'{SOAK_FRAMES} frames in {elapsed:.0f} s; RSS {rss[first]:.1f} MB at frame '
+                  f'{first}, {rss[SOAK_FRAMES]:.1f} MB at frame {SOAK_FRAMES} ({growth:+.1f} '
+                  f'MB); median latency {1e3 * early:.1f} ms (frames {SOAK_FRAMES // 10}-'
+                  f'{first}), {1e3 * late:.1f} ms (last {SOAK_FRAMES // 10})')
         print(report)
         (Path(os.environ.get('TCSFM_SOAK_REPORT', tmp_path / 'soak.txt'))).write_text(
             report + '\n')
