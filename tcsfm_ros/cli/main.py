@@ -6,7 +6,8 @@ from pathlib import Path
 import sys
 
 from tcsfm_ros import __version__
-from tcsfm_ros.cli import bench, convert, experiment, export, play, replay, synth, train
+from tcsfm_ros.cli import (bench, convert, eval as eval_command, experiment, export, play,
+                           replay, synth, train)
 
 
 def _demo(args) -> int:
@@ -156,7 +157,7 @@ def build_parser():
     overfit.add_argument('--seed', type=int, default=0,
                          help='scene and weight seed (default 0)')
     overfit.set_defaults(handler=_overfit)
-    for module in (synth, convert, train, export, replay, play, experiment, bench):
+    for module in (synth, convert, train, export, replay, play, eval_command, experiment, bench):
         module.add_parser(commands)
     return parser
 
