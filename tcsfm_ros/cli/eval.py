@@ -449,9 +449,9 @@ def write_report(result, out: Path):
         data = result['kitti']
         lengths = ', '.join(f'{s} {v:.1f} m' for s, v in data['path_length_m'].items())
         lines += dataset_section(
-            f'KITTI odometry excerpts (sequences {", ".join(data["sequences"])}, 51 frames '
-            f'each, grey camera 0 replicated to RGB: out of distribution for a colour model; '
-            f'{lengths})', data, False, '')
+            f'KITTI odometry (sequences {", ".join(data["sequences"])}, '
+            f'{_subset_text(data["full"])} frames, grey camera 0 replicated to RGB: out of '
+            f'distribution for a colour model; {lengths})', data, False, '')
     if 'lidar' in result:
         data = result['lidar']
         lines += [f'## Depth on KITTI raw LiDAR frames ({data["frames"]} frames, '
