@@ -29,3 +29,30 @@ def test_folders_include_the_checkout_and_replay_uses_the_same_lookup():
     assert checkout in folders and len(set(folders)) == len(folders)
     assert replay.find_default_model() == find_shipped_model()
     assert SHIPPED_MODEL_NAME in no_model_message() and str(checkout) in no_model_message()
+
+
+def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
+    import torch
+    import yaml
+
+    from tcsfm_ros.core.checkpoint import load_checkpoint
+    from tcsfm_ros.training.export import verify_sums
+
+    models = Path(__file__).resolve().parent.parent / 'models'
+    assert dict(verify_sums(models)) == {SHIPPED_MODEL_NAME: True}
+    raw = torch.load(models / SHIPPED_MODEL_NAME, map_location='cpu', weights_only=True)
+    assert {t.dtype for t in raw['depth_state_dict'].values() if t.is_floating_point()} == \
+        {torch.float16}
+    assert not [key for key in raw['depth_state_dict'] if '.fc.' in key]
+    checkpoint = load_checkpoint(models / SHIPPED_MODEL_NAME)
+    recipe = yaml.safe_load((models.parent / 'config' / 'train_synthetic.yaml').read_text())
+    model = checkpoint.config.model
+    assert (model.image_height, model.image_width, model.encoder_width) == \
+        (recipe['model']['image_height'], recipe['model']['image_width'],
+         recipe['model']['encoder_width'])
+    assert list(model.egomotion_channels) == recipe['model']['egomotion_channels']
+    assert checkpoint.config.egomotion.iterations == recipe['egomotion']['iterations']
+    assert checkpoint.metadata['step'] == recipe['train']['steps']
+    assert checkpoint.metadata['heldout_config_hash'] == \
+        '938664372da71567652b839e814e3b648e20ec6bc2ece946b728d36b66bedf97'
+    checkpoint.networks()  # loads strictly
