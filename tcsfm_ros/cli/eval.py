@@ -429,9 +429,10 @@ def write_report(result, out: Path):
                 section.append(f'**{caption}: the first {settings["pft_frames"]} frames of '
                                f'each sequence** ({_subset_text(entry)} frames) — '
                                f'{", ".join(pft_modes)} ran on these only; every other row is '
-                               "the same runs' first frames (a causal tracker gives the same "
-                               'poses on them). Segment lengths '
-                               f'{_lengths_text(entry["lengths_m"])}.')
+                               "the same runs' first frames" + (
+                                   ' (the causal tracker gives the same poses on them)'
+                                   if settings['window'] == 'causal' else '')
+                               + f'. Segment lengths {_lengths_text(entry["lengths_m"])}.')
             section += [''] + _odometry_table(entry, depth_columns) + ['']
             if len(data['sequences']) > 1:
                 section += ['Per sequence:', ''] + _per_sequence_table(entry) + ['']

@@ -95,7 +95,11 @@ class TrackedSequence:
         return int(self.world_T_camera.shape[0])
 
     def head(self, count: int) -> 'TrackedSequence':
-        """Return the first ``count`` frames (exactly what a run on them alone gives causally)."""
+        """Return the first ``count`` frames.
+
+        With the causal window this is exactly what a run on those frames alone gives; with
+        the centred window the last of them was finished with its successor in view.
+        """
         count = min(int(count), len(self))
         if count < 1:
             raise ValueError(f'count must be >= 1, got {count}')
