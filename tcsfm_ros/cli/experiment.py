@@ -41,8 +41,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='largest frame stride of the frame-skip experiment (default 4)')
     parser.add_argument('--device', default='cpu', help='auto, cpu, cuda or cuda:N '
                         '(default cpu)')
-    parser.add_argument('--threads', type=_positive, default=None,
-                        help="torch CPU threads (default: torch's choice)")
+    parser.add_argument('--threads', type=_positive, default=1,
+                        help='torch CPU threads (default 1: on a CPU shared with training '
+                             'jobs, more threads than free cores slow everything down)')
     parser.set_defaults(handler=run)
     return parser
 
