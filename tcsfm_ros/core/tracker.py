@@ -178,8 +178,17 @@ class Tracker:
             return float(np.median(self._scales)), 'camera_height_held'
         return unit, 'camera_height_unavailable'
 
+    def _grad_mode(self):
+        """Return the autograd mode of a step: none at all unless PFT needs it.
+
+        ``inference_mode`` skips autograd's version and view bookkeeping (about 10 % of the
+        per-frame time on a CPU, benchmarks/results.md); with PFT the frames made here feed the
+        fine-tuner's autograd graph, which inference tensors cannot, so it runs under
+        ``no_grad`` (PFT enables gradients inside).
+        """
+        return torch.no_grad() if self._fine_tuner is not None else torch.inference_mode()
+
     # -- the public step ----------------------------------------------------------------
-    @torch.no_grad()  # not inference_mode: PFT needs autograd on tensors made here
     def track(self, stamp_ns: int, image: np.ndarray,
               intrinsics: Intrinsics) -> Optional[Estimate]:
         """Process one frame and return the :class:`Estimate` that is ready, if any.
@@ -196,6 +205,10 @@ class Tracker:
             intrinsics: of ``image`` (undistorted pinhole).
 
         """
+        with self._grad_mode():
+            return self._track(stamp_ns, image, intrinsics)
+
+    def _track(self, stamp_ns, image, intrinsics):
         latest = self._pending or self._previous
         if latest is not None and stamp_ns <= latest.stamp_ns:
             raise TrackerError(f'stamp {stamp_ns} ns does not increase (previous '
@@ -209,11 +222,11 @@ class Tracker:
         pending, self._pending = self._pending, frame
         return None if pending is None else self._estimate(pending, [frame.image])
 
-    @torch.no_grad()
     def finish(self) -> Optional[Estimate]:
         """Return the estimate still held back by the centred window (None if there is none)."""
         pending, self._pending = self._pending, None
-        return None if pending is None else self._estimate(pending, [])
+        with self._grad_mode():
+            return None if pending is None else self._estimate(pending, [])
 
     def _ingest(self, stamp_ns, image, intrinsics) -> '_Frame':
         timings = {}

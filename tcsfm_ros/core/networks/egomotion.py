@@ -16,19 +16,46 @@ KERNELS = (7, 5, 3, 3, 3, 3, 3)
 AUTHORS_CHANNELS = (16, 32, 64, 128, 256, 256, 256)
 
 
+def standardise(w: torch.Tensor) -> torch.Tensor:
+    """Return ``(w[o] - mean(w[o])) / (std(w[o] - mean(w[o])) + 1e-5)`` per output filter."""
+    centred = w - w.mean(dim=(1, 2, 3), keepdim=True)
+    std = centred.reshape(w.shape[0], -1).std(dim=1, unbiased=True).reshape(-1, 1, 1, 1)
+    return centred / (std + 1e-5)
+
+
 class WSConv2d(nn.Conv2d):
     """Conv2d with weight standardisation per output filter.
 
     ``w_hat[o] = (w[o] - mean(w[o])) / (std(w[o] - mean(w[o])) + 1e-5)``, the std with the N-1
     denominator over (in, kh, kw); the bias is added unchanged.
+
+    When no gradient can reach the weight (inference, or the frozen egomotion network under
+    PFT), the standardised weight is computed once and reused until the weight changes (its
+    storage or version counter: an optimiser step, ``load_state_dict``, ``.to()``); the
+    feedback passes call the network 4-8 times per frame with the same weights, and
+    standardising them each time cost a quarter of the egomotion time on a CPU.
     """
+
+    _cached = None  # (key, standardised weight)
+
+    def standardised_weight(self) -> torch.Tensor:
+        """Return the standardised weight (cached when it needs no gradient)."""
+        w = self.weight
+        if w.requires_grad and torch.is_grad_enabled():
+            return standardise(w)
+        key = (w.data_ptr(), w._version, w.dtype, w.device, tuple(w.shape))
+        cached = self._cached
+        if cached is None or cached[0] != key:
+            # A normal tensor even under inference_mode, so a later autograd pass (PFT
+            # differentiates through the frozen network) may save it for backward.
+            with torch.inference_mode(False), torch.no_grad():
+                cached = (key, standardise(w))
+            self._cached = cached
+        return cached[1]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Convolve ``[B,C_in,H,W]`` with the standardised weight."""
-        w = self.weight
-        centred = w - w.mean(dim=(1, 2, 3), keepdim=True)
-        std = centred.reshape(w.shape[0], -1).std(dim=1, unbiased=True).reshape(-1, 1, 1, 1)
-        return F.conv2d(x, centred / (std + 1e-5), self.bias, self.stride, self.padding,
+        return F.conv2d(x, self.standardised_weight(), self.bias, self.stride, self.padding,
                         self.dilation, self.groups)
 
 
