@@ -23,6 +23,7 @@ Timing: ``torch.set_num_threads(--threads)`` (2 by default), wall clock with
 """
 
 import argparse
+import contextlib
 import copy
 import dataclasses
 import json
@@ -127,19 +128,32 @@ class Variant:
     inference_mode: bool = False
     channels_last: bool = False
     batched: bool = True
+    weight_cache: bool = True
 
+    @contextlib.contextmanager
     def grad_context(self):
-        """Return the autograd context of the variant (``no_grad`` is the old tracker's)."""
+        """Enter the variant's autograd mode and egomotion weight-standardisation cache."""
         import torch
-        return torch.inference_mode() if self.inference_mode else torch.no_grad()
+
+        from tcsfm_ros.core.networks.egomotion import WSConv2d
+        previous = WSConv2d.cache_standardised
+        WSConv2d.cache_standardised = self.weight_cache
+        try:
+            with (torch.inference_mode() if self.inference_mode else torch.no_grad()):
+                yield
+        finally:
+            WSConv2d.cache_standardised = previous
 
 
-VARIANTS = (Variant('no_grad, NCHW (before)'),
-            Variant('inference_mode', inference_mode=True),
-            Variant('channels_last', channels_last=True),
-            Variant('inference_mode + channels_last', inference_mode=True, channels_last=True),
-            Variant('inference_mode, forward and inverse unbatched', inference_mode=True,
-                    batched=False))
+VARIANTS = (Variant('before: no_grad, NCHW, standardised weights recomputed every pass',
+                    weight_cache=False),
+            Variant('no_grad + cached standardised weights'),
+            Variant('inference_mode + cached weights (the tracker now)', inference_mode=True),
+            Variant('channels_last + cached weights', channels_last=True),
+            Variant('inference_mode + channels_last + cached weights', inference_mode=True,
+                    channels_last=True),
+            Variant('inference_mode + cached weights, forward and inverse unbatched',
+                    inference_mode=True, batched=False))
 
 
 class Workload:
@@ -375,8 +389,9 @@ def speed_at(model, device, reps: int, pft_reps: int, pft_epochs: int, tracker_f
         for row in rows:
             row['speedup_vs_before'] = base / row['median_ms']
         out['variants_depth_plus_4_pass'] = rows
-    out['before_after_note'] = (f'"before" = {before.name}, the tracker before this change; '
-                                '"after" = inference_mode (the tracker now, PFT off)')
+    out['before_after_note'] = (f'"before" = {before.name}: the tracker before the speed-ups; '
+                                '"after" = inference_mode + cached weights (the tracker now, '
+                                'PFT off)')
     return out
 
 

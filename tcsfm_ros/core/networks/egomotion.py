@@ -37,11 +37,13 @@ class WSConv2d(nn.Conv2d):
     """
 
     _cached = None  # (key, standardised weight)
+    #: Class-wide switch; False recomputes every call (what benchmarks compare against).
+    cache_standardised = True
 
     def standardised_weight(self) -> torch.Tensor:
         """Return the standardised weight (cached when it needs no gradient)."""
         w = self.weight
-        if w.requires_grad and torch.is_grad_enabled():
+        if (w.requires_grad and torch.is_grad_enabled()) or not WSConv2d.cache_standardised:
             return standardise(w)
         key = (w.data_ptr(), w._version, w.dtype, w.device, tuple(w.shape))
         cached = self._cached

@@ -74,3 +74,16 @@ def test_frozen_network_after_inference_still_differentiates_its_input():
     leaf_ref = x.clone().requires_grad_(True)
     reference(leaf_ref).sum().backward()
     torch.testing.assert_close(leaf.grad, leaf_ref.grad)
+
+
+def test_switching_the_cache_off_recomputes_with_the_same_result():
+    torch.manual_seed(0)
+    conv = WSConv2d(6, 8, 3, 1, 1)
+    x = torch.rand(1, 6, 8, 8)
+    with torch.no_grad():
+        cached = conv(x)
+        WSConv2d.cache_standardised = False
+        try:
+            torch.testing.assert_close(conv(x), cached, rtol=0, atol=0)
+        finally:
+            WSConv2d.cache_standardised = True
