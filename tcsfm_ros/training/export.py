@@ -107,7 +107,7 @@ CURVE_TERMS = ('photometric_forward', 'supervised_depth', 'supervised_pose')
 
 def plot_loss_curves(runs: Sequence[Tuple[str, PathLike]], png: PathLike,
                      terms: Sequence[str] = CURVE_TERMS) -> Path:
-    """Plot each term's training (thin) and validation (markers) curve for every run.
+    """Plot each term's training (thin, faint) and validation (markers) curve for every run.
 
     Args:
         runs: ``(label, run folder or metrics.jsonl)`` pairs.
@@ -120,18 +120,20 @@ def plot_loss_curves(runs: Sequence[Tuple[str, PathLike]], png: PathLike,
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(1, len(terms), figsize=(4.2 * len(terms), 3.4), squeeze=False)
-    for label, run in runs:
+    for index, (label, run) in enumerate(runs):
+        colour = f'C{index % 10}'
         path = Path(run)
         records = read_metrics(path / 'metrics.jsonl' if path.is_dir() else path)
         for axis, term in zip(axes[0], terms):
-            for split, style in (('train', '-'), ('val', 'o-')):
+            for split, style, alpha in (('train', '-', 0.45), ('val', 'o-', 1.0)):
                 points = [(r['step'], r[term]) for r in records
                           if r.get('split') == split and r.get(term) is not None
                           and r[term] > 0]
                 if points:
                     steps, values = zip(*points)
-                    axis.plot(steps, values, style, linewidth=0.8 if split == 'train' else 1.2,
-                              markersize=3, label=f'{label} ({split})')
+                    axis.plot(steps, values, style, color=colour, alpha=alpha,
+                              linewidth=0.8 if split == 'train' else 1.4, markersize=3,
+                              label=f'{label} ({split})')
     for axis, term in zip(axes[0], terms):
         axis.set_title(term)
         axis.set_xlabel('step')
