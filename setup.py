@@ -35,6 +35,7 @@ setup(
         'mcap>=1.1',      # streaming MCAP reads that recover the chunks of a truncated bag
         'tqdm',
         'tensorboard',  # training scalars and image panels (torch.utils.tensorboard)
+        'matplotlib',  # experiment plots and loss curves
     ],
     extras_require={
         'ros': [
