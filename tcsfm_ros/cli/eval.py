@@ -384,6 +384,13 @@ def _subset_text(entry):
     return str(counts)
 
 
+def _load_text(load):
+    if not load or load.get('start') is None:
+        return ''
+    return (f' 1-minute load average {load["start"]:.1f} at the start, {load["end"]:.1f} at '
+            'the end: with other jobs running, timings of different modes are not comparable.')
+
+
 def write_report(result, out: Path):
     """Write ``eval.md`` from the result dictionary of :func:`run`."""
     lines = ['# tcsfm eval', '', f'Command: `{result["command"]}`', '']
@@ -471,7 +478,8 @@ def write_report(result, out: Path):
                   f'0.403): Abs Rel {floor["abs_rel"]:.5f}.', '']
     lines += ['## Timing', '', f'ms per frame on `{settings["device"]}` with '
               f'{settings["threads"]} torch thread(s) ({settings["machine"]}); mean over the '
-              'frames of every run of the mode.', '',
+              'frames of every run of the mode.' + _load_text(settings.get('load_average')),
+              '',
               '| mode | frames | depth | egomotion | PFT | scale | total | wall (incl. image '
               'loading) |', '|---|---|---|---|---|---|---|---|']
     for label, timing in result['timing'].items():
@@ -545,6 +553,7 @@ def run(args) -> dict:
     from tcsfm_ros.replay import parse_overrides
 
     start = time.perf_counter()
+    load_start = _load_average()
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -607,11 +616,18 @@ def run(args) -> dict:
         result['lidar'] = evaluate_lidar(drive, models, modes, args, say)
     result['timing'] = _timing(args.run_log)
     result['wall_s'] = time.perf_counter() - start
+    result['settings']['load_average'] = {'start': load_start, 'end': _load_average()}
     result = _plain(result)
     (out / 'eval.json').write_text(json.dumps(result, indent=1))
     write_report(result, out)
     say(f'wrote {out / "eval.md"} and {out / "eval.json"} in {result["wall_s"]:.0f} s')
     return result
+
+
+def _load_average():
+    """Return the 1-minute load average (None where the system has none)."""
+    import os
+    return os.getloadavg()[0] if hasattr(os, 'getloadavg') else None
 
 
 def _cpu_count():

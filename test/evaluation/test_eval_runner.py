@@ -309,6 +309,7 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert lidar['full']['rows']['1/1']['depth']['none']['crop'] == 'garg'
     assert set(lidar['subset']['rows']) == {'1/1', '4/4', '4/4+PFT'}
     assert result['timing']['4/4+PFT']['pft'] > 0
+    assert result['settings']['load_average']['end'] >= 0
     for text in ('| 4/4+PFT |', '| constant velocity (oracle start) |', 'PFT subset',
                  'Abs Rel 0.40312', 'scale-aligned', '--pft-frames 3'):
         assert text in report
