@@ -148,10 +148,10 @@ class Variant:
 VARIANTS = (Variant('before: no_grad, NCHW, standardised weights recomputed every pass',
                     weight_cache=False),
             Variant('no_grad + cached standardised weights'),
-            Variant('inference_mode + cached weights (the tracker now)', inference_mode=True),
+            Variant('inference_mode + cached weights', inference_mode=True),
             Variant('channels_last + cached weights', channels_last=True),
-            Variant('inference_mode + channels_last + cached weights', inference_mode=True,
-                    channels_last=True),
+            Variant('inference_mode + channels_last + cached weights (the tracker now)',
+                    inference_mode=True, channels_last=True),
             Variant('inference_mode + cached weights, forward and inverse unbatched',
                     inference_mode=True, batched=False))
 
@@ -390,8 +390,8 @@ def speed_at(model, device, reps: int, pft_reps: int, pft_epochs: int, tracker_f
             row['speedup_vs_before'] = base / row['median_ms']
         out['variants_depth_plus_4_pass'] = rows
     out['before_after_note'] = (f'"before" = {before.name}: the tracker before the speed-ups; '
-                                '"after" = inference_mode + cached weights (the tracker now, '
-                                'PFT off)')
+                                '"after" = inference_mode + channels_last + cached weights (the '
+                                'tracker now, PFT off)')
     return out
 
 

@@ -99,12 +99,16 @@ class Tracker:
     """Streaming monocular visual odometry with the coupled depth and egomotion networks."""
 
     def __init__(self, config: Config, networks: Tuple[nn.Module, nn.Module], device='cpu'):
-        """Hold the networks (moved to ``device`` and set to eval) and start a new trajectory."""
+        """Hold the networks (moved to ``device``, channels-last, eval) and start a trajectory."""
         self.config = config
         self.device = torch.device(device)
         depth_network, egomotion_network = networks
-        self.depth_network = depth_network.to(self.device).eval()
-        self.egomotion_network = egomotion_network.to(self.device).eval()
+        # channels_last: 1.3-1.5x faster depth + 4 passes on CPU (benchmarks/results.md).
+        self.depth_network = depth_network.to(self.device, memory_format=torch.channels_last)
+        self.depth_network.eval()
+        self.egomotion_network = egomotion_network.to(self.device,
+                                                      memory_format=torch.channels_last)
+        self.egomotion_network.eval()
         model = config.model
         self._convention = WarpConvention(model.warp_convention.value)
         self._plain_scaling = model.warp_convention is WarpConventionName.AUTHORS
@@ -161,7 +165,7 @@ class Tracker:
         net_intrinsics = scale(model.image_width, model.image_height)
         tensor = torch.from_numpy(np.ascontiguousarray(resized)).to(self.device)
         tensor = tensor.permute(2, 0, 1)[None].float() / 255.0
-        return tensor, net_intrinsics, was_mono
+        return tensor.contiguous(memory_format=torch.channels_last), net_intrinsics, was_mono
 
     def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
