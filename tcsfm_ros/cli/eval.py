@@ -19,7 +19,6 @@ pooled, with the models' hashes, the held-out set's config hash, timings and set
 """
 
 import argparse
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -52,17 +51,10 @@ def parse_modes(text: str):
     return modes
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, 'rb') as handle:
-        for block in iter(lambda: handle.read(1 << 20), b''):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def load_models(paths):
     """Load checkpoints and key them by the feedback passes they were trained with."""
     from tcsfm_ros.core.checkpoint import load_checkpoint
+    from tcsfm_ros.training.export import sha256_of
     models = {}
     for option, path in paths:
         if path is None:
@@ -76,7 +68,7 @@ def load_models(paths):
                             f'given twice ({models[trained]["path"]})')
         metadata = checkpoint.metadata
         models[trained] = {
-            'checkpoint': checkpoint, 'path': str(path), 'sha256': _sha256(Path(path)),
+            'checkpoint': checkpoint, 'path': str(path), 'sha256': sha256_of(path),
             'trained_iterations': trained, 'step': metadata.get('step'),
             'total_steps': metadata.get('total_steps'), 'val_loss': metadata.get('val_loss'),
             'image_size': [checkpoint.config.model.image_height,

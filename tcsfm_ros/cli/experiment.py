@@ -5,6 +5,8 @@ from pathlib import Path
 import sys
 import time
 
+from tcsfm_ros.cli.arguments import positive_int
+
 EXPERIMENTS = ('iterations', 'frame-skip', 'perturbation', 'depth-scale', 'loss-curves')
 
 
@@ -24,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--model-1iter', default=None,
                         help='checkpoint of the 1-iteration model (joins the iteration '
                              'ablation, frame skip and depth scale)')
-    parser.add_argument('--frames', type=_positive, default=40,
+    parser.add_argument('--frames', type=positive_int, default=40,
                         help='held-out frames to use in total, in segments of max stride + 1 '
                              '(default 40: 8 segments, 32 stride-1 pairs)')
     parser.add_argument('--out', default='out/experiments',
@@ -32,28 +34,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--heldout-root', default='out/heldout_synthetic',
                         help='rendered held-out set to read when stamped (default '
                              'out/heldout_synthetic; never written)')
-    parser.add_argument('--ablation-pairs', type=_positive, default=8,
+    parser.add_argument('--ablation-pairs', type=positive_int, default=8,
                         help='stride-1 pairs of the iteration ablation (PFT is its costly '
                              'part; default 8)')
-    parser.add_argument('--pft-epochs', type=_positive, default=None,
+    parser.add_argument('--pft-epochs', type=positive_int, default=None,
                         help="PFT epochs per pair (default: the checkpoint's, 20)")
-    parser.add_argument('--max-stride', type=_positive, default=4,
+    parser.add_argument('--max-stride', type=positive_int, default=4,
                         help='largest frame stride of the frame-skip experiment (default 4)')
     parser.add_argument('--device', default='cpu', help='auto, cpu, cuda or cuda:N '
                         '(default cpu)')
-    parser.add_argument('--threads', type=_positive, default=1,
+    parser.add_argument('--threads', type=positive_int, default=1,
                         help='torch CPU threads (default 1: on a CPU shared with training '
                              'jobs, more threads than free cores slow everything down)')
     parser.set_defaults(handler=run)
     return parser
-
-
-def _positive(text: str) -> int:
-    """Parse a positive integer argument."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be a positive integer, got {text}')
-    return value
 
 
 def run(args) -> int:

@@ -4,6 +4,8 @@ import argparse
 from pathlib import Path
 import time
 
+from tcsfm_ros.cli.arguments import positive_int
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``synth`` subcommand on ``subparsers`` (an argparse subparsers action)."""
@@ -17,12 +19,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--out', required=True, help='output folder (kitti: the dataset root; '
                         'bag: the bag folder to create)')
     parser.add_argument('--seed', type=int, default=0, help='town and drive seed (default 0)')
-    parser.add_argument('--frames', type=_positive, default=200,
+    parser.add_argument('--frames', type=positive_int, default=200,
                         help='number of frames (default 200)')
     parser.add_argument('--sequence', type=int, default=0, help='KITTI sequence number NN '
                         '(default 0)')
-    parser.add_argument('--width', type=_positive, default=640, help='image width (default 640)')
-    parser.add_argument('--height', type=_positive, default=192,
+    parser.add_argument('--width', type=positive_int, default=640,
+                        help='image width (default 640)')
+    parser.add_argument('--height', type=positive_int, default=192,
                         help='image height (default 192)')
     parser.add_argument('--moving-objects', action='store_true',
                         help='add independently moving cars (2)')
@@ -30,14 +33,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='output format (default kitti)')
     parser.set_defaults(handler=run)
     return parser
-
-
-def _positive(text: str) -> int:
-    """Parse a positive integer argument."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'must be a positive integer, got {text}')
-    return value
 
 
 def run(args) -> int:
