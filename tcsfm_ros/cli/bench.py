@@ -737,17 +737,26 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
 
 
 # -- accuracy ------------------------------------------------------------------------------
-KITTI_ROOT = REPO.parent / 'shared' / 'data' / 'kitti_odometry'
+def _kitti_root() -> Path:
+    """Return the shared KITTI excerpts ($TCSFM_SHARED_DIR, ../shared or /work/shared)."""
+    for shared in (os.environ.get('TCSFM_SHARED_DIR'), REPO.parent / 'shared', '/work/shared'):
+        if shared and (Path(shared) / 'data' / 'kitti_odometry' / 'sequences').is_dir():
+            return Path(shared) / 'data' / 'kitti_odometry'
+    return REPO.parent / 'shared' / 'data' / 'kitti_odometry'
 
 
 def _kitti_sequences(limit: Optional[int]):
     """Return ``[(name, images, intrinsics, gt)]`` of the shared real KITTI excerpts."""
     from tcsfm_ros.data.kitti import KittiOdometrySequence
     out = []
+    root = _kitti_root()
+    if not (root / 'sequences').is_dir():
+        print(f'tcsfm bench: no KITTI excerpts at {root} (set TCSFM_SHARED_DIR): the accuracy '
+              'section has no real sequences', file=sys.stderr)
     for name in ('06', '01'):
-        if not (KITTI_ROOT / 'sequences' / name).is_dir():
+        if not (root / 'sequences' / name).is_dir():
             continue
-        sequence = KittiOdometrySequence(KITTI_ROOT, name, camera=0)
+        sequence = KittiOdometrySequence(root, name, camera=0)
         count = len(sequence) if limit is None else min(limit, len(sequence))
         frames = [sequence.frame(i) for i in range(count)]
         out.append((f'KITTI {name} (frames 0-{count - 1}, real, grey)', frames,

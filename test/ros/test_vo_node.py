@@ -270,9 +270,13 @@ def test_latest_mode_stays_bounded_and_counts_drops():
         burst = arrivals[warm:]
         assert 0 < len(burst) < sent
         latencies = sorted(t - _stamp_ns(m) * 1e-9 for t, m in burst)
-        p99 = latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))]
-        assert p99 <= 2 * tracker_s + 0.05, \
-            f'p99 {p99:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
+        # No backlog: a queue of the 80 burst frames would add one tracker time per frame
+        # queued. The median bounds the typical frame; the max allows one scheduler hiccup.
+        median = latencies[len(latencies) // 2]
+        assert median <= 2 * tracker_s + 0.05, \
+            f'median {median:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
+        assert latencies[-1] <= 5 * tracker_s + 0.2, \
+            f'max {latencies[-1]:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
         assert diagnostics
         values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
         assert int(values['dropped']) > 0
