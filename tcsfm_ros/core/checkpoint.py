@@ -190,9 +190,10 @@ def load_checkpoint(path, preset: Optional[str] = None) -> Checkpoint:
             f'[{keys}]')
     depth_state = _as_float32(path, 'depth_state_dict', depth_state)
     egomotion_state = _as_float32(path, egomotion_name, egomotion_state)
+    expected = tuple(network.state_dict() for network in build_networks(config.model))
     if metadata.get('classifier') == 'dropped':
-        depth_state = _with_zero_classifier(config, depth_state)
-    _validate(path, config, depth_state, egomotion_state, egomotion_name)
+        depth_state = _with_zero_classifier(expected[0], depth_state)
+    _validate(path, config, depth_state, egomotion_state, egomotion_name, expected)
     metadata['path'] = path
     return Checkpoint(config, depth_state, egomotion_state, metadata)
 
@@ -264,11 +265,11 @@ def _from_authors(path: str, data: dict, preset: Optional[str]):
             metadata)
 
 
-def _with_zero_classifier(config: Config, depth_state: dict) -> Dict[str, torch.Tensor]:
+def _with_zero_classifier(expected_depth_state: dict,
+                          depth_state: dict) -> Dict[str, torch.Tensor]:
     """Add zero tensors for the classifier keys a file left out (never read by forward)."""
     filled = dict(depth_state)
-    depth, _ = build_networks(config.model)
-    for key, tensor in depth.state_dict().items():
+    for key, tensor in expected_depth_state.items():
         if CLASSIFIER_KEY.search(key) and key not in filled:
             filled[key] = torch.zeros_like(tensor)
     return filled
@@ -301,21 +302,24 @@ def _as_float32(path: str, name: str, state: dict) -> Dict[str, torch.Tensor]:
 
 
 def _validate(path: str, config: Config, depth_state: dict, egomotion_state: dict,
-              egomotion_name: str = 'egomotion_state_dict') -> None:
-    """Check keys and shapes against networks built from ``config.model``."""
-    depth, egomotion = build_networks(config.model)
-    for name, network, state in (('depth_state_dict', depth, depth_state),
-                                 (egomotion_name, egomotion, egomotion_state)):
-        expected = network.state_dict()
+              egomotion_name: str = 'egomotion_state_dict', expected=None) -> None:
+    """Check keys and shapes against networks built from ``config.model``.
+
+    ``expected``: their ``(depth, egomotion)`` state dicts when the caller built them already.
+    """
+    if expected is None:
+        expected = tuple(network.state_dict() for network in build_networks(config.model))
+    for name, expected_state, state in (('depth_state_dict', expected[0], depth_state),
+                                        (egomotion_name, expected[1], egomotion_state)):
         problems = []
-        for key, tensor in expected.items():
+        for key, tensor in expected_state.items():
             if key not in state:
                 problems.append(f'missing {key!r} (expected {list(tensor.shape)})')
             elif tuple(state[key].shape) != tuple(tensor.shape):
                 problems.append(f'{key!r} expected {list(tensor.shape)}, found '
                                 f'{list(state[key].shape)}')
         problems += [f'unexpected {key!r} (found {list(state[key].shape)})'
-                     for key in state if key not in expected]
+                     for key in state if key not in expected_state]
         if problems:
             model = config.model
             listed = '; '.join(problems[:_MAX_LISTED])
