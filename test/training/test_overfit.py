@@ -20,9 +20,11 @@ def test_photometric_loss_falls_by_a_third(result):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason='known shortfall: on one pair from random weights the '
-                   'depth drifts and the 4-pass pose does not converge to the exact motion in '
-                   '200 steps (see the foundation issue note)')
+@pytest.mark.xfail(strict=True, reason='known shortfall: from random weights on one pair, the '
+                   'two directions of the shared egomotion network pull against each other; '
+                   'reconstructing the earlier view from the later one does not converge even '
+                   'for a free pose with exact depth (test_photometric_landscape.py), and it '
+                   'drags the 4-pass estimate (measured: the README, tcsfm overfit)')
 def test_pose_error_halves(result):
     first, last = result.history[0], result.history[-1]
     assert last.rotation_error_rad <= 0.5 * first.rotation_error_rad
