@@ -37,6 +37,8 @@ import tempfile
 import time
 from typing import Callable, Dict, List, Optional, Sequence
 
+from tcsfm_ros.shared_data import find_shared_dir, shared_dir_candidates
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO / 'benchmarks'
 SECTIONS = ('speed', 'node', 'accuracy')
@@ -738,11 +740,11 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
 
 # -- accuracy ------------------------------------------------------------------------------
 def _kitti_root() -> Path:
-    """Return the shared KITTI excerpts ($TCSFM_SHARED_DIR, ../shared or /work/shared)."""
-    for shared in (os.environ.get('TCSFM_SHARED_DIR'), REPO.parent / 'shared', '/work/shared'):
-        if shared and (Path(shared) / 'data' / 'kitti_odometry' / 'sequences').is_dir():
-            return Path(shared) / 'data' / 'kitti_odometry'
-    return REPO.parent / 'shared' / 'data' / 'kitti_odometry'
+    """Return the shared KITTI excerpts (see :mod:`tcsfm_ros.shared_data`)."""
+    shared = find_shared_dir('data/kitti_odometry/sequences')
+    if shared is None:
+        return shared_dir_candidates()[0] / 'data' / 'kitti_odometry'
+    return shared / 'data' / 'kitti_odometry'
 
 
 def _kitti_sequences(limit: Optional[int]):

@@ -1,24 +1,24 @@
 """Reference fills and inputs of ``shared/reference/README.md`` §3, for conformance tests."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from tcsfm_ros.shared_data import find_shared_dir, shared_dir_candidates
+
 _GOLDEN_GAMMA = np.uint64(0x9E3779B97F4A7C15)
 
 
 def shared_dir() -> Path:
-    """Locate the shared data folder (``$TCSFM_SHARED_DIR``, ``../shared``, ``/work/shared``)."""
-    candidates = [os.environ.get('TCSFM_SHARED_DIR'),
-                  Path(__file__).resolve().parents[3] / 'shared', '/work/shared']
-    for candidate in candidates:
-        if candidate and (Path(candidate) / 'reference' / 'README.md').is_file():
-            return Path(candidate)
-    raise FileNotFoundError('shared data not found: set TCSFM_SHARED_DIR to the folder holding '
-                            f'reference/ and data/ (tried {candidates})')
+    """Locate the shared data folder (see :mod:`tcsfm_ros.shared_data`)."""
+    found = find_shared_dir()
+    if found is None:
+        raise FileNotFoundError('shared data not found: set TCSFM_SHARED_DIR to the folder '
+                                'holding reference/ and data/ (tried '
+                                f'{[str(c) for c in shared_dir_candidates()]})')
+    return found
 
 
 def load_json(name: str) -> dict:
