@@ -418,8 +418,8 @@ def write_report(result, out: Path):
         section = [f'## {title}', '']
         for key, caption in (('full', 'all frames'), ('subset', 'PFT subset')):
             entry = data.get(key)
-            if entry is None:
-                continue
+            if entry is None or not entry['rows']:
+                continue  # e.g. only +PFT modes: no method ran on all frames
             if key == 'full':
                 section.append(f'**{caption}** ({_subset_text(entry)} frames); segment lengths '
                                f'{_lengths_text(entry["lengths_m"])}.'

@@ -316,6 +316,22 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert 'undefined' in report  # the zero-motion scale
 
 
+def test_tcsfm_eval_with_only_a_pft_mode_reports_the_subset(tiny_models, tmp_path):
+    # No method runs on all frames then: the report has the subset tables only.
+    out = tmp_path / 'eval'
+    argv = ['eval', '--model', str(tiny_models[4]),
+            '--kitti', str(shared_dir() / 'data' / 'kitti_odometry'), '--modes', '4/4+pft',
+            '--pft-frames', '3', '--set', 'pft.epochs=2', 'pft.average_last=1',
+            '--threads', '1', '--out', str(out), '--quiet']
+    assert main(argv) == 0
+    result = json.loads((out / 'eval.json').read_text())
+    kitti = result['kitti']
+    assert kitti['full']['rows'] == {} and list(kitti['subset']['rows']) == ['4/4+PFT']
+    report = (out / 'eval.md').read_text()
+    assert 'PFT subset' in report and '| 4/4+PFT |' in report
+    assert '**all frames**' not in report
+
+
 def test_tcsfm_eval_refuses_what_it_cannot_evaluate(tiny_models, tiny_heldout, tmp_path,
                                                     capsys):
     settings, root = tiny_heldout
