@@ -175,7 +175,7 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
     from tcsfm_ros.evaluation import baselines
     from tcsfm_ros.evaluation.runner import (constant_depth_floor, evaluate_depth_maps,
                                              evaluate_odometry, pool_depth, pool_odometry,
-                                             segment_lengths)
+                                             segment_lengths, yaw_rate_gain)
     from tcsfm_ros.evaluation.trajectory import path_distances
 
     def lengths_for(counts):
@@ -203,7 +203,10 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
             odometry.append(result)
             per_sequence[seq_name] = {a: m.as_dict() for a, m in result.items()}
         row = {'pooled': {a: m.as_dict() for a, m in pool_odometry(odometry).items()},
-               'per_sequence': per_sequence}
+               'per_sequence': per_sequence,
+               'yaw_rate': yaw_rate_gain(
+                   [seq.poses[:counts[n]] for n, seq in sequences],
+                   [trajectories[n][:counts[n]] for n, _ in sequences])}
         if depths is not None and gt_depths is not None:
             parts = {}
             for seq_name, _ in sequences:
@@ -295,9 +298,9 @@ def _fmt(value, digits=2):
 
 
 def _odometry_table(entry, depth_columns):
-    head = ('| method | t_err % raw | t_err % scale-aligned | r_err °/100 m | ATE m raw | '
-            'ATE m scale-aligned | scale factor |')
-    rule = '|---|---|---|---|---|---|---|'
+    head = ('| method | t_err % raw | t_err % scale-aligned | r_err °/100 m | yaw-rate gain | '
+            'ATE m raw | ATE m scale-aligned | scale factor |')
+    rule = '|---|---|---|---|---|---|---|---|'
     if depth_columns:
         head += ' Abs Rel metric | δ<1.25 metric | Abs Rel median-scaled | ' \
                 'δ<1.25 median-scaled |'
@@ -306,9 +309,10 @@ def _odometry_table(entry, depth_columns):
     for label, row in entry['rows'].items():
         raw, aligned = row['pooled']['none'], row['pooled']['scale']
         scale = _fmt(aligned['scale'], 3) if aligned['scale_defined'] else 'undefined'
+        gain = row.get('yaw_rate', {}).get('gain')
         cells = [label, _fmt(raw['t_err_percent']), _fmt(aligned['t_err_percent']),
-                 _fmt(raw['r_err_deg_per_100m']), _fmt(raw['ate_m']), _fmt(aligned['ate_m']),
-                 scale]
+                 _fmt(raw['r_err_deg_per_100m']), _fmt(gain, 3), _fmt(raw['ate_m']),
+                 _fmt(aligned['ate_m']), scale]
         if depth_columns:
             depth = row.get('depth')
             if depth:
@@ -319,7 +323,7 @@ def _odometry_table(entry, depth_columns):
         lines.append('| ' + ' | '.join(cells) + ' |')
     floor = entry.get('depth_floor')
     if depth_columns and floor:
-        cells = ['constant depth, median-scaled (floor)'] + ['–'] * 6 + [
+        cells = ['constant depth, median-scaled (floor)'] + ['–'] * 7 + [
             '–', '–', _fmt(floor['abs_rel'], 3), _fmt(floor['a1'], 3)]
         lines.append('| ' + ' | '.join(cells) + ' |')
     return lines
@@ -406,8 +410,11 @@ def write_report(result, out: Path):
               "r_err does not depend on it. t_err / r_err: the KITTI devkit's segment errors "
               '(segments start every 10 frames; pooled over all segments of all sequences); '
               'ATE: RMSE of the position errors over all frames (each sequence aligned on its '
-              'own). Depth: Eigen metrics; *metric* is the depth as output (camera-height '
-              'scale), *median-scaled* is per-image median scaling; predictions clipped to '
+              'own). Yaw-rate gain: the slope of a least-squares line through (true, estimated) '
+              'yaw between consecutive frames, all sequences pooled: below 1, turns are '
+              'under-rotated; – on straight routes. Depth: Eigen metrics; *metric* is the '
+              'depth as output (camera-height scale), *median-scaled* is per-image median '
+              'scaling; predictions clipped to '
               f'[1e-3, {settings["max_depth_m"]:g}] m.', '',
               f'Baselines: zero motion; {CV_LABEL}: the ground-truth motion of the first frame '
               'pair repeated, an oracle start. The constant-depth row is the floor: one '

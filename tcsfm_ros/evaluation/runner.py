@@ -382,6 +382,47 @@ def evaluate_odometry(gt, estimate, lengths: Optional[Sequence[float]] = None,
     return out
 
 
+def frame_yaws(poses) -> np.ndarray:
+    """Return ``[N-1]`` rotations (rad) about the camera's y (down) axis between frames.
+
+    ``poses`` ``[N,4,4]`` ``world_T_camera`` in the camera optical frame (x right, y down, z
+    forward); the yaw of ``camera_{i}_T_camera_{i+1}`` is ``atan2(R[0,2], R[2,2])``, positive
+    for a turn to the right.
+    """
+    poses = as_poses(poses)
+    relative = np.linalg.inv(poses[:-1]) @ poses[1:]
+    return np.arctan2(relative[:, 0, 2], relative[:, 2, 2])
+
+
+def yaw_rate_gain(gts: Sequence, estimates: Sequence) -> Dict[str, float]:
+    """Fit ``estimated yaw = gain * true yaw + offset`` over all consecutive frame pairs.
+
+    A gain below 1 means turns are under-rotated (heading drifts in every turn), an offset a
+    steady bias on straight road. ``gts`` and ``estimates`` are lists of ``[N_k,4,4]``
+    ``world_T_camera`` trajectories (same frames). Returns ``{'gain', 'offset_deg_per_frame',
+    'pairs', 'turning_pairs'}`` (turning: |true yaw| > 0.2 deg); gain and offset are NaN when
+    the true yaws do not vary (a straight route).
+    """
+    if len(gts) != len(estimates):
+        raise ValueError(f'{len(gts)} GT trajectories vs {len(estimates)} estimates')
+    true, estimated = [], []
+    for gt, estimate in zip(gts, estimates):
+        gt, estimate = as_poses(gt), as_poses(estimate)
+        if gt.shape != estimate.shape:
+            raise ValueError(f'{gt.shape[0]} GT poses vs {estimate.shape[0]} estimated poses')
+        if len(gt) > 1:
+            true.append(frame_yaws(gt))
+            estimated.append(frame_yaws(estimate))
+    true = np.concatenate(true) if true else np.zeros(0)
+    estimated = np.concatenate(estimated) if estimated else np.zeros(0)
+    gain = offset = float('nan')
+    if true.size >= 2 and np.std(true) > 1e-6:
+        gain, offset = np.polyfit(true, estimated, 1)
+    return {'gain': float(gain), 'offset_deg_per_frame': float(np.degrees(offset)),
+            'pairs': int(true.size),
+            'turning_pairs': int(np.sum(np.abs(true) > math.radians(0.2)))}
+
+
 def pool_odometry(results: Sequence[Mapping[str, OdometryMetrics]]
                   ) -> Dict[str, OdometryMetrics]:
     """Pool several sequences' :func:`evaluate_odometry` results, as the devkit does.

@@ -18,8 +18,9 @@ from tcsfm_ros.data.synthetic import read_poses, SyntheticConfig, SyntheticSeque
 from tcsfm_ros.evaluation import baselines, kitti_odometry
 from tcsfm_ros.evaluation.heldout import load_heldout, render_heldout
 from tcsfm_ros.evaluation.runner import (constant_depth_floor, evaluate_depth_maps,
-                                         evaluate_odometry, pool_odometry, resize_depth,
-                                         segment_lengths, track_sequence)
+                                         evaluate_odometry, frame_yaws, pool_odometry,
+                                         resize_depth, segment_lengths, track_sequence,
+                                         yaw_rate_gain)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
 from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
@@ -142,6 +143,45 @@ def test_mismatched_lengths_are_refused():
 
 
 # --- depth -------------------------------------------------------------------------------------
+
+def _drive(yaws_rad, step_m=1.0):
+    """``[N+1,4,4]`` world_T_camera of a level drive turning by ``yaws_rad[i]`` per frame."""
+    poses = [np.eye(4)]
+    for yaw in yaws_rad:
+        step = np.eye(4)
+        step[:3, :3] = [[math.cos(yaw), 0, math.sin(yaw)], [0, 1, 0],
+                        [-math.sin(yaw), 0, math.cos(yaw)]]
+        step[2, 3] = step_m
+        poses.append(poses[-1] @ step)
+    return np.stack(poses)
+
+
+def test_frame_yaws_are_positive_for_a_right_turn():
+    yaws = frame_yaws(_drive([0.01, 0.02, -0.03]))
+    assert yaws == pytest.approx([0.01, 0.02, -0.03], abs=1e-12)
+    # A right turn swings the camera's forward axis (z) towards its right (x).
+    turned = _drive([0.5])[1]
+    assert turned[0, 2] > 0
+
+
+def test_yaw_rate_gain_known_answers():
+    true = np.concatenate([np.zeros(20), np.full(10, 0.02), np.zeros(20), np.full(10, -0.03)])
+    gt = _drive(true)
+    exact = yaw_rate_gain([gt], [gt])
+    assert exact['gain'] == pytest.approx(1.0) and exact['offset_deg_per_frame'] == \
+        pytest.approx(0.0, abs=1e-9)
+    assert exact['pairs'] == 60 and exact['turning_pairs'] == 20
+    # 70 % of every turn plus a steady 0.001 rad per frame to the right, over two sequences.
+    under = [_drive(0.7 * true + 0.001), _drive(0.7 * true[:30] + 0.001)]
+    fit = yaw_rate_gain([gt, _drive(true[:30])], under)
+    assert fit['gain'] == pytest.approx(0.7) and fit['pairs'] == 90
+    assert fit['offset_deg_per_frame'] == pytest.approx(math.degrees(0.001))
+    # No turns: the gain is undefined, not a number made up.
+    straight = _drive(np.zeros(10))
+    assert math.isnan(yaw_rate_gain([straight], [straight])['gain'])
+    with pytest.raises(ValueError, match='estimated poses'):
+        yaw_rate_gain([gt], [gt[:-1]])
+
 
 def test_depth_known_answers():
     gt = np.full((8, 12), 10.0)
@@ -310,8 +350,11 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert set(lidar['subset']['rows']) == {'1/1', '4/4', '4/4+PFT'}
     assert result['timing']['4/4+PFT']['pft'] > 0
     assert result['settings']['load_average']['end'] >= 0
+    assert full['rows']['4/4']['yaw_rate']['pairs'] == 13
+    zero_gain = full['rows']['zero motion']['yaw_rate']['gain']
+    assert zero_gain is None or zero_gain == pytest.approx(0.0, abs=1e-9)  # None: no turns
     for text in ('| 4/4+PFT |', '| constant velocity (oracle start) |', 'PFT subset',
-                 'Abs Rel 0.40312', 'scale-aligned', '--pft-frames 3'):
+                 'Abs Rel 0.40312', 'scale-aligned', '--pft-frames 3', 'yaw-rate gain'):
         assert text in report
     assert 'undefined' in report  # the zero-motion scale
 
