@@ -247,21 +247,28 @@ def _relative(poses: np.ndarray) -> np.ndarray:
 
 
 def segment_lengths(path_length_m: float) -> List[float]:
-    """Return KITTI's 100..800 m when the path is longer than 100 m, else the short that fit."""
-    if path_length_m > kitti_odometry.KITTI_LENGTHS[0]:
-        return [float(x) for x in kitti_odometry.KITTI_LENGTHS if x < path_length_m]
-    return [float(x) for x in kitti_odometry.SHORT_LENGTHS if x < path_length_m]
+    """Return the segment lengths (m) for a path, as a list for the JSON report.
+
+    :func:`tcsfm_ros.evaluation.kitti_odometry.segment_lengths` chooses them (the devkit's
+    100..800 m shorter than the path, else the short ones that fit).
+    """
+    return list(kitti_odometry.segment_lengths(path_length_m))
 
 
-def _finite(value):
+def json_safe(value):
+    """Return ``value`` as plain JSON data (for ``json.dumps(..., allow_nan=False)``).
+
+    NaN and infinities become None, numpy scalars Python numbers, tuples lists and keys
+    strings, throughout nested dicts and lists.
+    """
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.generic):
-        return _finite(value.item())
+        return json_safe(value.item())
     return value
 
 
@@ -780,7 +787,7 @@ def write_results(out, bag_path, topic, records: List[FrameRecord],
         files.append(out / 'depth')
     if (out / 'depth.mp4').exists():
         files.append(out / 'depth.mp4')
-    (out / 'metrics.json').write_text(json.dumps(_finite(metrics), indent=1, allow_nan=False))
+    (out / 'metrics.json').write_text(json.dumps(json_safe(metrics), indent=1, allow_nan=False))
     (out / 'report.md').write_text(_report(metrics, previews, title, out))
     files += [out / 'metrics.json', out / 'report.md']
     return ReplayResult(out, records, metrics, files)

@@ -527,19 +527,6 @@ def command_line(args) -> str:
     return ' '.join(parts)
 
 
-def _plain(value):
-    import numpy as np
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    return value
-
-
 # --- the command -------------------------------------------------------------------------------
 
 def run(args) -> dict:
@@ -549,7 +536,7 @@ def run(args) -> dict:
     from tcsfm_ros.core.config import Config
     from tcsfm_ros.core.device import select_device
     from tcsfm_ros.data.synthetic.kitti import read_depth_png
-    from tcsfm_ros.replay import parse_overrides
+    from tcsfm_ros.replay import json_safe, parse_overrides
 
     start = time.perf_counter()
     load_start = _load_average()
@@ -616,7 +603,7 @@ def run(args) -> dict:
     result['timing'] = _timing(args.run_log)
     result['wall_s'] = time.perf_counter() - start
     result['settings']['load_average'] = {'start': load_start, 'end': _load_average()}
-    result = _plain(result)
+    result = json_safe(result)
     (out / 'eval.json').write_text(json.dumps(result, indent=1))
     write_report(result, out)
     say(f'wrote {out / "eval.md"} and {out / "eval.json"} in {result["wall_s"]:.0f} s')

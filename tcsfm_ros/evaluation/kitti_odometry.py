@@ -49,6 +49,19 @@ ALIGNMENTS = {
 }
 
 
+def segment_lengths(path_length_m: float) -> Tuple[float, ...]:
+    """Return the devkit lengths (100..800 m) shorter than the path; if none, the short ones.
+
+    A run shorter than 100 m (the 51-frame KITTI excerpts) has no devkit segment; it gets
+    :data:`SHORT_LENGTHS` (10, 20, 25, 50 m) shorter than the path instead, which is not the
+    KITTI benchmark and must be stated as such.
+    """
+    devkit = tuple(float(x) for x in KITTI_LENGTHS if x < path_length_m)
+    if devkit:
+        return devkit
+    return tuple(float(x) for x in SHORT_LENGTHS if x < path_length_m)
+
+
 @dataclass(frozen=True)
 class SegmentErrors:
     """Per-segment devkit errors, one entry per (start frame, length) pair found.

@@ -34,7 +34,7 @@ from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.evaluation import ate_rpe, kitti_odometry
 from tcsfm_ros.evaluation.depth import (evaluate_depth_dataset, MAX_DEPTH, METRIC_NAMES,
                                         MIN_DEPTH)
-from tcsfm_ros.evaluation.kitti_odometry import KITTI_LENGTHS, SegmentErrors, SHORT_LENGTHS
+from tcsfm_ros.evaluation.kitti_odometry import segment_lengths, SegmentErrors
 from tcsfm_ros.evaluation.trajectory import as_poses, path_distances, relative_to_first
 
 #: The two alignments every figure is given for, and what each means.
@@ -280,19 +280,6 @@ def track_sequence(model: ModelLike, frames: Union[Sequence, Iterable],
 
 
 # --- odometry metrics --------------------------------------------------------------------------
-
-def segment_lengths(path_length_m: float) -> Tuple[float, ...]:
-    """Return the devkit lengths (100..800 m) shorter than the path; if none, the short ones.
-
-    A run shorter than 100 m (the 51-frame KITTI excerpts) has no devkit segment; it gets
-    :data:`~tcsfm_ros.evaluation.kitti_odometry.SHORT_LENGTHS` (10, 20, 25, 50 m) shorter than
-    the path instead, which is not the KITTI benchmark and must be stated as such.
-    """
-    devkit = tuple(float(x) for x in KITTI_LENGTHS if x < path_length_m)
-    if devkit:
-        return devkit
-    return tuple(float(x) for x in SHORT_LENGTHS if x < path_length_m)
-
 
 @dataclass(frozen=True)
 class OdometryMetrics:
