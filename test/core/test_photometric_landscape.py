@@ -25,7 +25,12 @@ MOTION = (-0.025, 0.0, -0.5, 0.0, -0.015, 0.0)
 
 
 def _loss(target, source, target_depth, xi, k):
-    """Photometric error of ``target`` rebuilt from ``source``, automasked as the objective."""
+    """Photometric error of ``target`` rebuilt from ``source``, minimum with the identity error.
+
+    As the objective's automask, except that ``torch.minimum`` splits the gradient at ties
+    (``losses.min_reprojection_with_automask`` gives ties to the identity), so the descent can
+    start from exactly zero motion, where every pixel ties.
+    """
     warp = inverse_warp(source, target_depth, se3.exp(-xi), k, WarpConvention.EXACT)
     error = losses.photometric_error(target, warp.image, 0.15, 0.85)
     error = torch.where(warp.valid > 0, error, torch.full_like(error, 1e3))
