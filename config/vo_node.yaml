@@ -50,3 +50,4 @@
       stride: 1                 # process every k-th frame
       crop: false               # crop to the network's aspect ratio instead of squashing
       max_gap_s: 5.0            # a stamp jump forward beyond this restarts tracking (0: never)
+      flip_post_process: false  # also run depth on the mirrored image and blend (2x depth cost; not with PFT)

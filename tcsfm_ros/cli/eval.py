@@ -559,9 +559,10 @@ def run(args) -> dict:
         raise EvalError(str(error)) from None
     args.overrides = parse_overrides(args.set)
     args.run_log = []
-    sample = Config().with_overrides({'egomotion.window': args.window,
-                                      'scale.mode': args.scale_source, 'pft.mode': 'per_frame',
-                                      **args.overrides})
+    # Validate the overrides up front (as the +pft modes will run them, if there are any).
+    sample = Config().with_overrides({
+        'egomotion.window': args.window, 'scale.mode': args.scale_source,
+        'pft.mode': 'per_frame' if any(m[3] for m in modes) else 'off', **args.overrides})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = {

@@ -297,12 +297,18 @@ class InputConfig:
         max_gap_s: a stamp more than this many seconds after the previous frame's restarts
             tracking (a paused bag, a camera that stalled: the motion in between is unknown);
             0 never restarts on a gap.
+        flip_post_process: also run the depth network on the mirrored image and blend the two
+            disparities (monodepth's post-processing, :func:`~tcsfm_ros.core.networks.depth.
+            flip_post_process`); the blended depth is the one used for scale, egomotion and
+            output. Doubles the depth network's cost. It refines the network's own prediction,
+            so it cannot be combined with PFT (which replaces that prediction).
 
     """
 
     stride: int = 1
     crop: bool = False
     max_gap_s: float = 5.0
+    flip_post_process: bool = False
 
     def __post_init__(self):
         """Validate every field."""
@@ -311,6 +317,8 @@ class InputConfig:
         _require(isinstance(self.max_gap_s, (int, float)) and not isinstance(self.max_gap_s, bool)
                  and math.isfinite(self.max_gap_s) and self.max_gap_s >= 0, 'input',
                  'max_gap_s', 'must be a finite number of seconds >= 0', self.max_gap_s)
+        _require(isinstance(self.flip_post_process, bool), 'input', 'flip_post_process',
+                 'must be true or false', self.flip_post_process)
 
 
 class PFTMode(str, enum.Enum):
@@ -367,6 +375,13 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     # The dotted names input.* are the documented interface, hence the builtin's name.
     input: InputConfig = field(default_factory=InputConfig)  # noqa: A003
+
+    def __post_init__(self):
+        """Reject combinations of sections that cannot work together."""
+        if self.input.flip_post_process and self.pft.mode != PFTMode.OFF:
+            raise ConfigError(f'input.flip_post_process: cannot be combined with pft.mode='
+                              f'{self.pft.mode.value} (PFT replaces the prediction the flip '
+                              f'post-processing refines); set one of them off')
 
     def to_dict(self) -> Dict[str, Dict[str, Any]]:
         """Plain nested dict of built-in types (YAML/JSON/checkpoint safe)."""

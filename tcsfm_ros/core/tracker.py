@@ -35,7 +35,7 @@ from tcsfm_ros.core.coupling import (combine_forward_inverse, forward_inverse_eg
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
-from tcsfm_ros.core.networks.depth import disparity_to_depth
+from tcsfm_ros.core.networks.depth import disparity_to_depth, flip_post_process
 from tcsfm_ros.core.pft import DepthFineTuner
 from tcsfm_ros.core.scale import estimate_camera_height
 
@@ -240,6 +240,8 @@ class Tracker:
         timings['preprocess'] = 1e3 * (time.perf_counter() - start)
         start = time.perf_counter()
         sigma = self.depth_network(tensor)
+        if self.config.input.flip_post_process:
+            sigma = flip_post_process(sigma, self.depth_network(torch.flip(tensor, [-1])))
         timings['depth'] = 1e3 * (time.perf_counter() - start)
         return _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
 

@@ -15,6 +15,9 @@ from dataclasses import dataclass, field
 from typing import Dict, Iterable, Optional, Tuple
 
 import numpy as np
+import torch
+
+from tcsfm_ros.core.networks.depth import flip_post_process
 
 #: Names of the metrics, in the order monodepth2 prints them.
 METRIC_NAMES = ('abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2', 'a3')
@@ -176,28 +179,23 @@ def evaluate_depth_dataset(pairs: Iterable[Tuple[np.ndarray, np.ndarray]],
 def post_process_disparity(disp, disp_of_flipped) -> np.ndarray:
     """Blend a disparity with the prediction for the mirrored image (monodepth's flip trick).
 
-    ``disp_of_flipped`` is the network's output for the horizontally flipped input, still in
-    the flipped frame; it is flipped back here. The result takes the flipped-back prediction
-    near the left border (first 5 % of columns, ramping over the next 5 %), the original
-    prediction near the right border, and their average elsewhere (monodepth2's
-    ``batch_post_process_disparity``).
+    The numpy form of :func:`tcsfm_ros.core.networks.depth.flip_post_process` (which the
+    tracker runs with ``input.flip_post_process``): ``disp_of_flipped`` is the network's
+    output for the horizontally flipped input, still in the flipped frame, and is flipped back;
+    the flipped-back prediction is taken near the left border (first 5 % of columns, ramping
+    over the next 5 %), the original near the right border, their average elsewhere.
 
     Args:
         disp: ``(H, W)`` or ``(B, H, W)`` disparity of the original image.
         disp_of_flipped: disparity predicted for the flipped image, same shape.
 
     Returns:
-        The blended disparity, same shape.
+        The blended disparity, same shape, float64.
     """
     disp = np.asarray(disp, dtype=np.float64)
     other = np.asarray(disp_of_flipped, dtype=np.float64)
     if disp.shape != other.shape or disp.ndim not in (2, 3):
         raise ValueError(f'need two (H, W) or (B, H, W) arrays of one shape: '
                          f'{disp.shape} vs {other.shape}')
-    other = other[..., ::-1]
-    h, w = disp.shape[-2:]
-    ramp, _ = np.meshgrid(np.linspace(0, 1, w), np.linspace(0, 1, h))
-    l_mask = 1.0 - np.clip(20.0 * (ramp - 0.05), 0.0, 1.0)
-    r_mask = l_mask[:, ::-1]
-    mean = 0.5 * (disp + other)
-    return r_mask * disp + l_mask * other + (1.0 - l_mask - r_mask) * mean
+    return flip_post_process(torch.from_numpy(np.ascontiguousarray(disp)),
+                             torch.from_numpy(np.ascontiguousarray(other))).numpy()

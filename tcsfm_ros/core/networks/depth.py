@@ -126,3 +126,34 @@ def disparity_to_depth(sigma: torch.Tensor, min_depth: float,
     min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
     disparity = min_disp + (max_disp - min_disp) * sigma
     return disparity, 1.0 / disparity
+
+
+def flip_post_process(disparity: torch.Tensor, disparity_of_flipped: torch.Tensor) -> torch.Tensor:
+    """Blend a disparity with the prediction for the mirrored image (monodepth's flip trick).
+
+    ``disparity_of_flipped`` is the network's output for the horizontally flipped input, still
+    in the flipped frame; it is flipped back here. The result takes the flipped-back prediction
+    near the left border (first 5 % of columns, ramping to the average over the next 5 %), the
+    original prediction near the right border, and the average of the two elsewhere
+    (monodepth2's ``batch_post_process_disparity``). The borders are taken from one side only
+    because a disparity network's errors concentrate at the left border (occluded in the
+    source), which the mirror image moves to the right. Any affine function of disparity (the
+    sigmoid output, the scaled disparity) may be blended, since the blend commutes with it.
+
+    Args:
+        disparity: ``[..., H, W]`` disparity (or sigmoid output) of the original image.
+        disparity_of_flipped: the same for the flipped image, same shape, dtype and device.
+
+    Returns:
+        ``[..., H, W]`` blended disparity, dtype and device of the input.
+    """
+    if disparity.shape != disparity_of_flipped.shape or disparity.dim() < 2:
+        raise ValueError(f'need two [..., H, W] disparities of one shape: '
+                         f'{tuple(disparity.shape)} vs {tuple(disparity_of_flipped.shape)}')
+    width = disparity.shape[-1]
+    ramp = torch.linspace(0.0, 1.0, width, dtype=disparity.dtype, device=disparity.device)
+    left = 1.0 - torch.clamp(20.0 * (ramp - 0.05), 0.0, 1.0)
+    right = torch.flip(left, [0])
+    other = torch.flip(disparity_of_flipped, [-1])
+    mean = 0.5 * (disparity + other)
+    return right * disparity + left * other + (1.0 - left - right) * mean
