@@ -5,8 +5,8 @@ street pair, Adam on a free 6-vector (no network) must recover the motion that r
 It reconstructs the *later* view (the target, driven to from the source) from the earlier one,
 as the causal tracker's forward direction does. (The reverse, reconstructing the earlier view
 from the later one, has out-of-view borders that cost their identity error, and a free vector
-started at zero does not find the true motion in this budget; that is what the overfit test's
-known shortfall in test/training/test_overfit.py comes from.)
+started at zero does not find the true 0.5 m motion in this budget. At half that motion both
+directions converge: the second test.)
 """
 
 import pytest
@@ -38,29 +38,55 @@ def _loss(target, source, target_depth, xi, k):
     return torch.minimum(error, identity).mean()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize('seed', [0, 1, 2])
-def test_free_pose_descends_to_the_true_motion(seed):
+def _descend(seed, true_xi, learning_rate, later_view_is_target=True):
+    """Render the pair of ``true_xi`` (log(later_T_earlier)) and run 300 Adam steps from zero.
+
+    Returns ``(first loss, last loss, estimate [6], true twist [6] of the direction run)``.
+    """
     torch.manual_seed(0)
     intrinsics = KITTI_00.scaled(192, 64)
     scene = StreetScene(seed=seed, half_width_m=3.0)
-    true_xi = torch.tensor(MOTION, dtype=torch.float64)
-    target, depth = scene.render(intrinsics, torch.eye(4, dtype=torch.float64))
-    source, _ = scene.render(intrinsics, se3.exp(true_xi))
+    later, later_depth = scene.render(intrinsics, torch.eye(4, dtype=torch.float64))
+    earlier, earlier_depth = scene.render(intrinsics, se3.exp(true_xi))
+    if later_view_is_target:
+        target, source, depth = later, earlier, later_depth
+    else:
+        target, source, depth = earlier, later, earlier_depth
+        true_xi = se3.log(torch.linalg.inv(se3.exp(true_xi)))
     target, source = target[None].float(), source[None].float()
     depth = depth.reshape(1, 1, 64, 192).float()
     k = intrinsics.batch_matrix(1)
     xi = torch.zeros(1, 6, requires_grad=True)
-    optimiser = torch.optim.Adam([xi], lr=1e-2)
+    optimiser = torch.optim.Adam([xi], lr=learning_rate)
     first = _loss(target, source, depth, xi, k).item()
     for _ in range(300):
         loss = _loss(target, source, depth, xi, k)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-    rotation_error, translation_error = pose_errors(xi[0].detach(), true_xi)
-    assert loss.item() < 0.2 * first
+    return first, loss.item(), xi[0].detach(), true_xi
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_free_pose_descends_to_the_true_motion(seed):
+    first, last, xi, true_xi = _descend(seed, torch.tensor(MOTION, dtype=torch.float64), 1e-2)
+    rotation_error, translation_error = pose_errors(xi, true_xi)
+    assert last < 0.2 * first
     assert rotation_error < 0.004, f'rotation error {rotation_error:.4f} rad'
     assert translation_error < 0.05, f'translation direction error {translation_error:.3f}'
     # Scale is observable here (exact metric depth): the length matches too.
-    assert xi[0, :3].norm().item() == pytest.approx(true_xi[:3].norm().item(), rel=0.05)
+    assert xi[:3].norm().item() == pytest.approx(true_xi[:3].norm().item(), rel=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('seed', [0, 1, 2])
+@pytest.mark.parametrize('later_view_is_target', [True, False])
+def test_half_the_motion_converges_in_both_directions(seed, later_view_is_target):
+    # 0.25 m and 0.0075 rad: facade flows of ~7 px instead of ~15 px at 64x192.
+    true_xi = 0.5 * torch.tensor(MOTION, dtype=torch.float64)
+    first, last, xi, true_xi = _descend(seed, true_xi, 5e-3, later_view_is_target)
+    rotation_error, translation_error = pose_errors(xi, true_xi)
+    assert last < 0.3 * first
+    assert rotation_error < 0.003, f'rotation error {rotation_error:.4f} rad'
+    assert translation_error < 0.06, f'translation direction error {translation_error:.3f}'
