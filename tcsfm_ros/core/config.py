@@ -166,6 +166,10 @@ class LossConfig:
         supervised_pose_weight: optional L1 on the final forward and inverse egomotion against
             ground-truth relative poses, in network output units (0 = purely self-supervised;
             used only when a sample carries ground-truth poses).
+        supervised_pose_norm: ``l1`` (mean absolute residual) or ``l2`` (mean squared
+            residual) for that term. L1 pulls every sample with the same force whatever its
+            residual, so on mostly straight driving the rare turns barely move the rotation
+            outputs; L2 weighs each sample by its residual.
 
     """
 
@@ -183,9 +187,12 @@ class LossConfig:
     pose_consistency_weight: float = 0.0
     supervised_depth_weight: float = 0.0
     supervised_pose_weight: float = 0.0
+    supervised_pose_norm: str = 'l1'
 
     def __post_init__(self):
         """Validate every field."""
+        _require(self.supervised_pose_norm in ('l1', 'l2'), 'loss', 'supervised_pose_norm',
+                 "must be 'l1' or 'l2'", self.supervised_pose_norm)
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type is float or f.type == 'float':

@@ -116,13 +116,14 @@ def _supervised_depth_term(depth: torch.Tensor, gt_depth: torch.Tensor) -> torch
 
 
 def supervised_pose_error(xi: torch.Tensor, gt_target_T_source: torch.Tensor,
-                          model: ModelConfig) -> torch.Tensor:
-    """Return the mean L1 pose error of ``xi ~ log(target_T_source)`` against ground truth.
+                          model: ModelConfig, norm: str = 'l1') -> torch.Tensor:
+    """Return the mean L1 (or squared) pose error of ``xi ~ log(target_T_source)``.
 
     Args:
         xi: ``[B,6]`` egomotion estimate in ``model.parameterisation``.
         gt_target_T_source: ``[B,4,4]`` ground truth, translation in model depth units.
         model: parameterisation and output scales.
+        norm: ``'l1'``: mean absolute residual; ``'l2'``: mean squared residual.
 
     The residual ``log(pred^-1 gt)`` is measured in network output units (translation divided
     by ``translation_scale``, rotation by ``rotation_scale``), so translation and rotation
@@ -131,6 +132,10 @@ def supervised_pose_error(xi: torch.Tensor, gt_target_T_source: torch.Tensor,
     predicted = target_T_source_from_vector(xi, model.parameterisation)
     residual = se3.log(se3.compose(se3.inverse(predicted), gt_target_T_source.to(xi.dtype)))
     scale = xi.new_tensor([model.translation_scale] * 3 + [model.rotation_scale] * 3)
+    if norm == 'l2':
+        return (residual / scale).square().mean()
+    if norm != 'l1':
+        raise ValueError(f"norm must be 'l1' or 'l2', got {norm!r}")
     return (residual / scale).abs().mean()
 
 
@@ -214,8 +219,9 @@ def self_supervised_objective(depth_network: nn.Module, egomotion_network: nn.Mo
                              f'{len(sources)} sources')
         errors = []
         for f, i, gt in zip(forward, inverse, gt_target_T_sources):
-            errors.append(supervised_pose_error(f.xi, gt, model))
-            errors.append(supervised_pose_error(i.xi, se3.inverse(gt), model))
+            errors.append(supervised_pose_error(f.xi, gt, model, cfg.supervised_pose_norm))
+            errors.append(supervised_pose_error(i.xi, se3.inverse(gt), model,
+                                                cfg.supervised_pose_norm))
         terms['supervised_pose'] = cfg.supervised_pose_weight * torch.stack(errors).mean()
     total = torch.stack(list(terms.values())).sum()
     return ObjectiveOutput(total, terms, forward, inverse, sigmas[0], depths[0])

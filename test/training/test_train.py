@@ -262,6 +262,19 @@ def test_supervised_pose_error_known_answers(parameterisation):
                                                      dtype=torch.float64)))
     assert float(supervised_pose_error(xi, turned, model)) == pytest.approx(
         0.02 / model.rotation_scale / 6, rel=1e-6)
+    # The squared form: (2 units)^2 in one of six components; both errors together add up.
+    assert float(supervised_pose_error(xi, turned, model, 'l2')) == pytest.approx(
+        (0.02 / model.rotation_scale) ** 2 / 6, rel=1e-6)
+    both = se3.compose(shifted, se3.exp(torch.tensor([[0, 0, 0, 0, 0.02, 0]],
+                                                     dtype=torch.float64)))
+    assert float(supervised_pose_error(xi, both, model, 'l2')) == pytest.approx(
+        ((0.3 / model.translation_scale) ** 2 + (0.02 / model.rotation_scale) ** 2) / 6,
+        rel=1e-3)
+    with pytest.raises(ValueError, match="norm must be 'l1' or 'l2'"):
+        supervised_pose_error(xi, truth, model, 'huber')
+    from tcsfm_ros.core.config import ConfigError, LossConfig
+    with pytest.raises(ConfigError, match="loss.supervised_pose_norm: must be 'l1' or 'l2'"):
+        LossConfig(supervised_pose_norm='huber')
 
 
 def test_supervised_pose_warmup_and_missing_poses():
