@@ -8,12 +8,13 @@ A training YAML file is a *delta* on the defaults below and on the core defaults
     model: {image_height: 64, image_width: 192, encoder_width: 16}
     loss: {preset: paper, supervised_depth_weight: 0.02}
 
-Command-line overrides are dotted ``key=value`` strings whose values are parsed with
-``yaml.safe_load`` (``train.steps=200``, ``loss.preset=authors_code``,
-``data.train_sequences=[0,1]``). Every error is a :class:`ConfigError` naming the dotted key.
+Command-line overrides are dotted ``key=value`` strings whose values are parsed as YAML,
+exponent floats included (``train.steps=200``, ``train.egomotion_lr=1e-3``,
+``loss.preset=authors_code``, ``data.train_sequences=[0,1]``). Every error is a :class:`ConfigError` naming the dotted key.
 """
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
@@ -21,6 +22,25 @@ from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 import yaml
 
 from tcsfm_ros.core.config import Config, ConfigError
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that also reads ``1e-3`` and ``2E5`` as floats (as YAML 1.2 does).
+
+    PyYAML follows YAML 1.1, where a float needs a dot (``1.0e-3``), so ``lr: 1e-3`` would be
+    the string ``'1e-3'``.
+    """
+
+
+_ConfigLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$'),
+    list('-+0123456789'))
+
+
+def read_yaml(text: str) -> Any:
+    """Parse YAML ``text`` with :class:`_ConfigLoader` (safe; exponent floats)."""
+    return yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 (a SafeLoader subclass)
 
 DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder')
 _TRAINING_SECTIONS = ('train', 'data')
@@ -321,8 +341,8 @@ def _plain_section(section) -> Dict[str, Any]:
 def parse_overrides(items: Iterable[str]) -> Dict[str, Any]:
     """Parse ``['train.steps=200', 'loss.preset=authors_code']`` into a dict.
 
-    Values are parsed with ``yaml.safe_load`` (``200`` -> int, ``[0, 1]`` -> list,
-    ``null`` -> None); an item without ``=`` or with an empty key raises :class:`ConfigError`.
+    Values are parsed as YAML (:func:`read_yaml`: ``200`` -> int, ``1e-3`` -> float,
+    ``[0, 1]`` -> list, ``null`` -> None); an item without ``=`` or with an empty key raises :class:`ConfigError`.
     """
     out: Dict[str, Any] = {}
     for item in items:
@@ -331,7 +351,7 @@ def parse_overrides(items: Iterable[str]) -> Dict[str, Any]:
         if not sep or not key:
             raise ConfigError(f'{item}: an override must be <section>.<field>=<value>')
         try:
-            out[key] = yaml.safe_load(text) if text.strip() else None
+            out[key] = read_yaml(text) if text.strip() else None
         except yaml.YAMLError as error:
             raise ConfigError(f'{key}: cannot parse value {text!r}: {error}') from None
     return out
@@ -346,7 +366,7 @@ def load_training_config(path=None, overrides: Optional[Mapping[str, Any]] = Non
         if not path.is_file():
             raise ConfigError(f'{path}: config file not found')
         try:
-            data = yaml.safe_load(path.read_text()) or {}
+            data = read_yaml(path.read_text()) or {}
         except yaml.YAMLError as error:
             raise ConfigError(f'{path}: not valid YAML: {error}') from None
     config = TrainingConfig.from_dict(data)

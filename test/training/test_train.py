@@ -100,6 +100,19 @@ def test_overrides_parse_yaml_values():
     assert config.core.loss.pose_consistency_weight == 5.0
 
 
+def test_exponent_floats_are_floats(tmp_path):
+    # YAML 1.1 (PyYAML) would read 1e-3 as a string, which the config then rejects.
+    parsed = parse_overrides(['train.egomotion_lr=1e-3', 'train.depth_lr=5E-5',
+                              'loss.smoothness_weight=+2.5e-2', 'data.root=e5'])
+    assert parsed == {'train.egomotion_lr': 0.001, 'train.depth_lr': 5e-5,
+                      'loss.smoothness_weight': 0.025, 'data.root': 'e5'}
+    path = tmp_path / 'train.yaml'
+    path.write_text('train:\n  egomotion_lr: 1e-3\n  steps: 10\n')
+    config = load_training_config(path, {'train.depth_lr': 2e-5})
+    assert config.train.egomotion_lr == 0.001 and config.train.steps == 10
+    assert config.train.depth_lr == 2e-5
+
+
 def test_supervised_warmup_overrides_the_loss_weight():
     config = tiny_config(**{'train.supervised_warmup_steps': 5,
                             'train.supervised_warmup_weight': 2.0,
