@@ -2,7 +2,9 @@
 # A delta on the defaults (tcsfm_ros/training/config.py, tcsfm_ros/core/config.py).
 # Narrow encoder at 64x192, 4-pass feedback-coupled egomotion, the paper loss, plus a
 # supervised warm-up on the synthetic world's exact depth and motion and down-weighted
-# supervised terms kept through training; everything else is self-supervised.
+# supervised terms kept through training; everything else is self-supervised. The supervised
+# pose term is squared (l2): with l1, every sample pulls with the same force, and on mostly
+# straight driving the rotation outputs never left their initial values (MODEL_CARD.md).
 #   tcsfm train --config config/train_synthetic.yaml --out out/train_synthetic --threads 1
 # The 1-iteration ablation model: the same with egomotion.iterations=1 (same steps).
 # Training seeds 0-7; the held-out set (config/heldout_synthetic.yaml) uses seeds >= 900.
@@ -34,3 +36,4 @@ loss:
   preset: paper
   supervised_depth_weight: 0.05
   supervised_pose_weight: 0.1
+  supervised_pose_norm: l2
