@@ -56,7 +56,8 @@ def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
     assert checkpoint.metadata['total_steps'] == recipe['train']['steps']
     assert 0 < checkpoint.metadata['step'] <= recipe['train']['steps']
     assert checkpoint.config.loss.supervised_pose_norm == recipe['loss']['supervised_pose_norm']
-    assert checkpoint.config.loss.supervised_pose_weight == recipe['loss']['supervised_pose_weight']
+    assert checkpoint.config.loss.supervised_pose_weight == \
+        recipe['loss']['supervised_pose_weight']
     assert checkpoint.metadata['heldout_config_hash'] == \
         '938664372da71567652b839e814e3b648e20ec6bc2ece946b728d36b66bedf97'
     checkpoint.networks()  # loads strictly

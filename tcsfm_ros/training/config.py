@@ -10,13 +10,14 @@ A training YAML file is a *delta* on the defaults below and on the core defaults
 
 Command-line overrides are dotted ``key=value`` strings whose values are parsed as YAML,
 exponent floats included (``train.steps=200``, ``train.egomotion_lr=1e-3``,
-``loss.preset=authors_code``, ``data.train_sequences=[0,1]``). Every error is a :class:`ConfigError` naming the dotted key.
+``loss.preset=authors_code``, ``data.train_sequences=[0,1]``). Every error is a
+:class:`ConfigError` naming the dotted key.
 """
 
 import dataclasses
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
+import re
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 import yaml
@@ -41,6 +42,7 @@ _ConfigLoader.add_implicit_resolver(
 def read_yaml(text: str) -> Any:
     """Parse YAML ``text`` with :class:`_ConfigLoader` (safe; exponent floats)."""
     return yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 (a SafeLoader subclass)
+
 
 DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder')
 _TRAINING_SECTIONS = ('train', 'data')
@@ -342,7 +344,8 @@ def parse_overrides(items: Iterable[str]) -> Dict[str, Any]:
     """Parse ``['train.steps=200', 'loss.preset=authors_code']`` into a dict.
 
     Values are parsed as YAML (:func:`read_yaml`: ``200`` -> int, ``1e-3`` -> float,
-    ``[0, 1]`` -> list, ``null`` -> None); an item without ``=`` or with an empty key raises :class:`ConfigError`.
+    ``[0, 1]`` -> list, ``null`` -> None); an item without ``=`` or with an empty key raises
+    :class:`ConfigError`.
     """
     out: Dict[str, Any] = {}
     for item in items:

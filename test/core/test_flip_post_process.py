@@ -36,8 +36,9 @@ def test_flip_equivariant_prediction_is_unchanged_and_numpy_agrees():
     out = flip_post_process(disparity, torch.flip(disparity, [-1]))
     torch.testing.assert_close(out, disparity)
     other = torch.rand(3, 1, 6, 30, dtype=torch.float64)
-    np.testing.assert_allclose(post_process_disparity(disparity[:, 0].numpy(), other[:, 0].numpy()),
-                               flip_post_process(disparity, other)[:, 0].numpy())
+    expected = flip_post_process(disparity, other)[:, 0].numpy()
+    np.testing.assert_allclose(
+        post_process_disparity(disparity[:, 0].numpy(), other[:, 0].numpy()), expected)
 
 
 def test_shape_mismatch_is_named():
