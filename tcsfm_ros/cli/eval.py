@@ -180,7 +180,7 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
 
     def lengths_for(counts):
         shortest = min(float(path_distances(seq.poses[:counts[n]])[-1]) for n, seq in sequences)
-        return segment_lengths(shortest)
+        return segment_lengths(shortest, getattr(args, 'max_segment_m', None))
 
     full_counts = {n: len(seq) for n, seq in sequences}
     pft_limit = args.pft_frames if args.pft_frames else None
@@ -362,15 +362,17 @@ def _lidar_table(entry):
     return lines
 
 
-def _lengths_text(lengths):
+def _lengths_text(lengths, longest_m=None):
     values = [f'{x:g}' for x in lengths]
     devkit = all(x >= 100 for x in lengths)
     text = ', '.join(values) + ' m'
     if not lengths:
         return 'none fit (no t_err / r_err)'
-    return text + (' (the devkit lengths shorter than the shortest sequence)' if devkit else
-                   ' (short segments: no devkit length of 100 m or more fits; not the KITTI '
-                   'benchmark)')
+    if not devkit:
+        return text + (' (short segments: no devkit length of 100 m or more fits; not the KITTI '
+                       'benchmark)')
+    limit = '' if longest_m is None else f' and at most {longest_m:g} m (--max-segment-m)'
+    return text + f' (the devkit lengths shorter than the shortest sequence{limit})'
 
 
 def _subset_text(entry):
@@ -421,6 +423,8 @@ def write_report(result, out: Path):
               'constant depth per image, median-scaled.', '']
     pft_modes = [m for m in result['modes'] if m.endswith('+PFT')]
 
+    longest = settings.get('max_segment_m')
+
     def dataset_section(title, data, depth_columns, depth_note):
         section = [f'## {title}', '']
         for key, caption in (('full', 'all frames'), ('subset', 'PFT subset')):
@@ -429,7 +433,7 @@ def write_report(result, out: Path):
                 continue  # e.g. only +PFT modes: no method ran on all frames
             if key == 'full':
                 section.append(f'**{caption}** ({_subset_text(entry)} frames); segment lengths '
-                               f'{_lengths_text(entry["lengths_m"])}.'
+                               f'{_lengths_text(entry["lengths_m"], longest)}.'
                                + (f' {depth_note}' if depth_columns else ''))
             else:
                 section.append(f'**{caption}: the first {settings["pft_frames"]} frames of '
@@ -438,7 +442,8 @@ def write_report(result, out: Path):
                                "the same runs' first frames" + (
                                    ' (the causal tracker gives the same poses on them)'
                                    if settings['window'] == 'causal' else '')
-                               + f'. Segment lengths {_lengths_text(entry["lengths_m"])}.')
+                               + '. Segment lengths '
+                               + _lengths_text(entry['lengths_m'], longest) + '.')
             section += [''] + _odometry_table(entry, depth_columns) + ['']
             if len(data['sequences']) > 1:
                 section += ['Per sequence:', ''] + _per_sequence_table(entry) + ['']
@@ -518,6 +523,8 @@ def command_line(args) -> str:
     parts += [f'--modes {args.modes}'] + (['--baselines'] if args.baselines else [])
     parts += [f'--pft-frames {args.pft_frames}', f'--window {args.window}',
               f'--scale-source {args.scale_source}', f'--max-depth {args.max_depth:g}']
+    if getattr(args, 'max_segment_m', None) is not None:
+        parts.append(f'--max-segment-m {args.max_segment_m:g}')
     if args.set:
         parts.append('--set ' + ' '.join(args.set))
     parts.append(f'--device {args.device}')
@@ -551,6 +558,10 @@ def run(args) -> dict:
                             f'given: {sorted(models) or "none"}')
     if args.pft_frames is not None and args.pft_frames < 0:
         raise EvalError('--pft-frames must be >= 0 (0: all frames)')
+    max_segment = getattr(args, 'max_segment_m', None)
+    if max_segment is not None and not (math.isfinite(max_segment) and max_segment >= 100):
+        raise EvalError(f'--max-segment-m must be at least 100 (the shortest devkit segment), '
+                        f'got {max_segment:g}')
     if not (args.heldout_root or args.kitti or args.depth):
         raise EvalError('nothing to evaluate: give --heldout-root, --kitti and/or --depth')
     try:
@@ -576,6 +587,7 @@ def run(args) -> dict:
                      'overrides': args.overrides, 'pft_frames': args.pft_frames,
                      'pft': sample.to_dict()['pft'],
                      'max_depth_m': args.max_depth, 'baselines': args.baselines,
+                     'max_segment_m': max_segment,
                      'machine': f'{platform.machine()}, {_cpu_count()} CPU core(s)'},
     }
     if args.heldout_root:
@@ -668,6 +680,10 @@ def add_parser(commands) -> argparse.ArgumentParser:
                         default='camera_height', help='scale.mode (default camera_height)')
     parser.add_argument('--max-depth', type=float, default=80.0,
                         help='depth cap in metres (default 80)')
+    parser.add_argument('--max-segment-m', type=float, default=None,
+                        help='drop devkit segment lengths above this (m), e.g. 400 for 100-400 '
+                        'm segments (default: every devkit length shorter than the shortest '
+                        'sequence; runs under 100 m keep their 10-50 m lengths)')
     parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
                         help='further config overrides for every mode (e.g. pft.epochs=10)')
     parser.add_argument('--device', default='cpu', help='auto | cpu | cuda | cuda:N '

@@ -49,14 +49,21 @@ ALIGNMENTS = {
 }
 
 
-def segment_lengths(path_length_m: float) -> Tuple[float, ...]:
+def segment_lengths(path_length_m: float,
+                    longest_m: Optional[float] = None) -> Tuple[float, ...]:
     """Return the devkit lengths (100..800 m) shorter than the path; if none, the short ones.
 
     A run shorter than 100 m (the 51-frame KITTI excerpts) has no devkit segment; it gets
     :data:`SHORT_LENGTHS` (10, 20, 25, 50 m) shorter than the path instead, which is not the
-    KITTI benchmark and must be stated as such.
+    KITTI benchmark and must be stated as such. ``longest_m`` (optional) drops the devkit
+    lengths above it, e.g. 400 for the 100-400 m segments a target is stated for; it does not
+    apply to the short lengths.
     """
-    devkit = tuple(float(x) for x in KITTI_LENGTHS if x < path_length_m)
+    if longest_m is not None and not longest_m >= KITTI_LENGTHS[0]:
+        raise ValueError(f'longest segment length must be at least {KITTI_LENGTHS[0]} m, '
+                         f'got {longest_m}')
+    devkit = tuple(float(x) for x in KITTI_LENGTHS
+                   if x < path_length_m and (longest_m is None or x <= longest_m))
     if devkit:
         return devkit
     return tuple(float(x) for x in SHORT_LENGTHS if x < path_length_m)

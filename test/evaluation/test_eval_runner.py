@@ -71,6 +71,17 @@ def test_segment_lengths_fit_the_path():
     assert segment_lengths(5.0) == ()
 
 
+def test_segment_lengths_up_to_a_longest():
+    # The 100-400 m segments a target is stated for, on a 764 m route.
+    assert segment_lengths(764.0, longest_m=400) == (100, 200, 300, 400)
+    assert segment_lengths(764.0, longest_m=450) == (100, 200, 300, 400)
+    assert segment_lengths(250.0, longest_m=400) == (100, 200)
+    # The limit is for devkit lengths: a short run keeps its short lengths.
+    assert segment_lengths(59.9, longest_m=400) == (10, 20, 25, 50)
+    with pytest.raises(ValueError, match='at least 100 m'):
+        segment_lengths(764.0, longest_m=50)
+
+
 def test_a_perfect_estimate_has_no_error(route):
     # The estimate lives in another world frame: both are taken relative to their first pose.
     offset = np.eye(4)
@@ -411,3 +422,50 @@ def test_tcsfm_eval_refuses_what_it_cannot_evaluate(tiny_models, tiny_heldout, t
     assert main(base + ['--heldout-root', str(empty), '--modes', '4/4']) == 2
     assert 'not (completely) rendered' in capsys.readouterr().err
     assert not empty.exists()
+
+
+class _PosesOnly:
+    """A sequence the baselines can be scored on: ground-truth poses, no images."""
+
+    def __init__(self, poses):
+        self.poses = poses
+
+    def __len__(self):
+        return len(self.poses)
+
+
+def test_tcsfm_eval_max_segment_limits_the_devkit_lengths():
+    import argparse
+    from tcsfm_ros.cli.eval import command_line, evaluate_trajectories
+    gt = _straight(351)  # 350 m
+    args = argparse.Namespace(pft_frames=0, baselines=True, max_depth=80.0, max_segment_m=None)
+    sequences = [('long', _PosesOnly(gt))]
+    every = evaluate_trajectories('t', sequences, None, {}, [], args, lambda text: None)
+    assert every['full']['lengths_m'] == [100.0, 200.0, 300.0]
+    args.max_segment_m = 200.0
+    limited = evaluate_trajectories('t', sequences, None, {}, [], args, lambda text: None)
+    assert limited['full']['lengths_m'] == [100.0, 200.0]
+    zero = limited['full']['rows']['zero motion']['pooled']['none']
+    assert zero['lengths_m'] == [100.0, 200.0]
+    # One start every 10 frames whose segment ends strictly inside the 350 m path (the
+    # devkit's rule): starts 0..240 for 100 m and 0..140 for 200 m.
+    assert zero['num_segments'] == len(range(0, 250, 10)) + len(range(0, 150, 10))
+    # The reproducing command names the limit.
+    args = argparse.Namespace(model='m.pt', model_1iter=None, heldout=None, heldout_root='r',
+                              kitti=None, depth=None, kitti_sequences=None, modes='4/4',
+                              baselines=False, pft_frames=60, window='causal',
+                              scale_source='camera_height', max_depth=80.0,
+                              max_segment_m=400.0, set=[], device='cpu', threads=1,
+                              out='out/eval')
+    assert '--max-segment-m 400' in command_line(args)
+
+
+def test_tcsfm_eval_refuses_a_max_segment_below_the_devkit_lengths(tiny_models, tiny_heldout,
+                                                                   tmp_path, capsys):
+    settings, root = tiny_heldout
+    out = tmp_path / 'eval'
+    assert main(['eval', '--model', str(tiny_models[4]), '--heldout', str(settings),
+                 '--heldout-root', str(root), '--modes', '4/4', '--max-segment-m', '50',
+                 '--out', str(out), '--quiet']) == 2
+    assert '--max-segment-m must be at least 100' in capsys.readouterr().err
+    assert not (out / 'eval.json').exists()
