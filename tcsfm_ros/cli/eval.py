@@ -157,6 +157,31 @@ def _median(values):
     return float(np.median(values)) if values.size else float('nan')
 
 
+def error_budget(pairs, lengths):
+    """Score the trajectories again with parts of their motion made exact (an error budget).
+
+    Args:
+        pairs: ``[(gt, estimate)]`` ``[N,4,4]`` ``world_T_camera`` per sequence.
+        lengths: devkit segment lengths (m).
+
+    Returns:
+        ``{part: {'t_err_percent', 't_err_scale_aligned_percent', 'r_err_deg_per_100m',
+        'ate_m'}}`` pooled over the sequences, for each part of
+        :data:`~tcsfm_ros.evaluation.trajectory.MOTION_PARTS` taken from the ground truth.
+    """
+    from tcsfm_ros.evaluation.runner import evaluate_odometry, pool_odometry
+    from tcsfm_ros.evaluation.trajectory import MOTION_PARTS, substitute_motion
+    out = {}
+    for part in MOTION_PARTS:
+        pooled = pool_odometry([evaluate_odometry(gt, substitute_motion(gt, est, part), lengths)
+                                for gt, est in pairs])
+        out[part] = {'t_err_percent': pooled['none'].t_err_percent,
+                     't_err_scale_aligned_percent': pooled['scale'].t_err_percent,
+                     'r_err_deg_per_100m': pooled['none'].r_err_deg_per_100m,
+                     'ate_m': pooled['none'].ate_m}
+    return out
+
+
 def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
     """Track and score one dataset (a list of sequences with poses) in every mode.
 
@@ -194,7 +219,7 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
     for key, entry in sets.items():
         entry['lengths_m'] = list(lengths_for(entry['frames']))
 
-    def score(entry, label, trajectories, depths=None, run=None):
+    def score(entry, label, trajectories, depths=None, run=None, budget=False):
         counts, lengths = entry['frames'], entry['lengths_m']
         per_sequence, odometry = {}, []
         for seq_name, seq in sequences:
@@ -220,6 +245,10 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
                                          for s, p in parts.items()}
         if run is not None:
             row['runs'] = run
+        if budget:
+            row['error_budget'] = error_budget(
+                [(seq.poses[:counts[n]], trajectories[n][:counts[n]]) for n, seq in sequences],
+                lengths)
         entry['rows'][label] = row
 
     for mode in modes:
@@ -234,7 +263,7 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
             depths[seq_name] = tracked.depth
             runs[seq_name] = _run_record(tracked)
         for key in targets:
-            score(sets[key], label, poses, depths, runs)
+            score(sets[key], label, poses, depths, runs, budget=key == 'full')
     if args.baselines:
         zero = {n: baselines.zero_motion(len(seq)) for n, seq in sequences}
         for entry in sets.values():
@@ -326,6 +355,26 @@ def _odometry_table(entry, depth_columns):
         cells = ['constant depth, median-scaled (floor)'] + ['–'] * 7 + [
             '–', '–', _fmt(floor['abs_rel'], 3), _fmt(floor['a1'], 3)]
         lines.append('| ' + ' | '.join(cells) + ' |')
+    return lines
+
+
+BUDGET_COLUMNS = (('rotation', 'exact rotations'), ('step_length', 'exact step lengths'),
+                  ('rotation+step_length', 'exact rotations and step lengths'))
+
+
+def _budget_table(entry):
+    rows = [(label, row['error_budget']) for label, row in entry['rows'].items()
+            if 'error_budget' in row]
+    if not rows:
+        return []
+    head = '| method | as estimated | ' + ' | '.join(c for _, c in BUDGET_COLUMNS) + ' |'
+    lines = [head, '|' + '---|' * (2 + len(BUDGET_COLUMNS))]
+    for label, budget in rows:
+        raw = entry['rows'][label]['pooled']['none']
+        cells = [f'{_fmt(raw["t_err_percent"])} / {_fmt(raw["r_err_deg_per_100m"])}']
+        cells += [f'{_fmt(budget[p]["t_err_percent"])} / {_fmt(budget[p]["r_err_deg_per_100m"])}'
+                  for p, _ in BUDGET_COLUMNS]
+        lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return lines
 
 
@@ -447,6 +496,12 @@ def write_report(result, out: Path):
             section += [''] + _odometry_table(entry, depth_columns) + ['']
             if len(data['sequences']) > 1:
                 section += ['Per sequence:', ''] + _per_sequence_table(entry) + ['']
+            budget = _budget_table(entry) if key == 'full' else []
+            if budget:
+                section += ['Error budget: t_err % raw / r_err °/100 m of the same runs with '
+                            'part of every frame-to-frame motion taken from the ground truth '
+                            '(the rest as estimated, re-chained); what a column removes is '
+                            "that part's share of the error.", ''] + budget + ['']
         return section
 
     if 'heldout' in result:

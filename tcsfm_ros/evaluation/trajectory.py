@@ -224,6 +224,51 @@ def path_distances(poses) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
+#: What :func:`substitute_motion` can take from the ground truth, frame to frame.
+MOTION_PARTS = ('rotation', 'step_length', 'rotation+step_length')
+
+
+def substitute_motion(gt, estimate, part: str) -> np.ndarray:
+    """Return the estimate re-chained with one part of every frame-to-frame motion exact.
+
+    An error budget: scoring the result says how much of the estimate's error that part
+    causes. Each step ``inv(T_i) @ T_{i+1}`` (in camera ``i``'s frame) of the estimate keeps
+    what ``part`` does not name and takes the rest from the ground truth's step:
+
+    * ``'rotation'``: the ground-truth step rotation, the estimated step translation vector;
+    * ``'step_length'``: the estimated rotation and translation direction, the ground-truth
+      step length (|t|, m; a zero estimated step stays zero);
+    * ``'rotation+step_length'``: both; only the translation directions are estimated.
+
+    Args:
+        gt, estimate: ``[N,4,4]`` ``world_T_camera`` of the same frames (metres).
+        part: one of :data:`MOTION_PARTS`.
+
+    Returns:
+        ``[N,4,4]`` poses starting at the estimate's first pose.
+    """
+    if part not in MOTION_PARTS:
+        raise ValueError(f'part must be one of {MOTION_PARTS}, got {part!r}')
+    gt, estimate = as_poses(gt), as_poses(estimate)
+    if gt.shape != estimate.shape:
+        raise ValueError(f'{gt.shape[0]} GT poses vs {estimate.shape[0]} estimated poses')
+    out = estimate.copy()
+    if len(gt) < 2:
+        return out
+    true_steps = np.linalg.inv(gt[:-1]) @ gt[1:]
+    steps = np.linalg.inv(estimate[:-1]) @ estimate[1:]
+    if 'rotation' in part:
+        steps[:, :3, :3] = true_steps[:, :3, :3]
+    if 'step_length' in part:
+        length = np.linalg.norm(steps[:, :3, 3], axis=1, keepdims=True)
+        true_length = np.linalg.norm(true_steps[:, :3, 3], axis=1, keepdims=True)
+        steps[:, :3, 3] *= np.divide(true_length, length, out=np.zeros_like(length),
+                                     where=length > 0)
+    for i, step in enumerate(steps):
+        out[i + 1] = out[i] @ step
+    return out
+
+
 # --------------------------------------------------------------------------- alignment
 
 

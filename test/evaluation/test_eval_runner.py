@@ -362,6 +362,13 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert result['timing']['4/4+PFT']['pft'] > 0
     assert result['settings']['load_average']['end'] >= 0
     assert full['rows']['4/4']['yaw_rate']['pairs'] == 13
+    # The error budget: every model row, none for the baselines; the exact-motion figures are
+    # the runner's on the re-chained trajectory.
+    budget = full['rows']['4/4']['error_budget']
+    assert set(budget) == {'rotation', 'step_length', 'rotation+step_length'}
+    assert 'error_budget' not in full['rows']['zero motion']
+    assert 'error_budget' not in subset['rows']['4/4']
+    assert 'Error budget' in report and 'exact rotations and step lengths' in report
     zero_gain = full['rows']['zero motion']['yaw_rate']['gain']
     assert zero_gain is None or zero_gain == pytest.approx(0.0, abs=1e-9)  # None: no turns
     for text in ('| 4/4+PFT |', '| constant velocity (oracle start) |', 'PFT subset',
