@@ -5,11 +5,15 @@
 # supervised terms kept through training; everything else is self-supervised. The supervised
 # pose term is squared (l2): with l1, every sample pulls with the same force, and on mostly
 # straight driving the rotation outputs never left their initial values (MODEL_CARD.md).
+# The egomotion learning rate is 5x the paper's 2e-4: in 3,000 steps from a fresh network the
+# paper's rate left the 1-pass ablation's rotation outputs near their initial size (yaw-rate
+# gain 0.011), so the ablation measured a saddle instead of the feedback coupling.
 #   tcsfm train --config config/train_synthetic.yaml --out out/train_synthetic --threads 1
 # The 1-iteration ablation model: the same with egomotion.iterations=1 (same steps).
 # Training seeds 0-7; the held-out set (config/heldout_synthetic.yaml) uses seeds >= 900.
 train:
   steps: 3000
+  egomotion_lr: 1.0e-3
   batch_size: 4
   supervised_warmup_steps: 600
   supervised_warmup_weight: 1.0

@@ -56,6 +56,8 @@ def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
     assert checkpoint.metadata['total_steps'] == recipe['train']['steps']
     assert 0 < checkpoint.metadata['step'] <= recipe['train']['steps']
     assert checkpoint.config.loss.supervised_pose_norm == recipe['loss']['supervised_pose_norm']
+    assert checkpoint.metadata['training']['train']['egomotion_lr'] == \
+        float(recipe['train']['egomotion_lr'])
     assert checkpoint.config.loss.supervised_pose_weight == \
         recipe['loss']['supervised_pose_weight']
     assert checkpoint.metadata['heldout_config_hash'] == \
