@@ -205,7 +205,7 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
 
     def lengths_for(counts):
         shortest = min(float(path_distances(seq.poses[:counts[n]])[-1]) for n, seq in sequences)
-        return segment_lengths(shortest, getattr(args, 'max_segment_m', None))
+        return segment_lengths(shortest, args.max_segment_m)
 
     full_counts = {n: len(seq) for n, seq in sequences}
     pft_limit = args.pft_frames if args.pft_frames else None
@@ -472,7 +472,7 @@ def write_report(result, out: Path):
               'constant depth per image, median-scaled.', '']
     pft_modes = [m for m in result['modes'] if m.endswith('+PFT')]
 
-    longest = settings.get('max_segment_m')
+    longest = settings['max_segment_m']
 
     def dataset_section(title, data, depth_columns, depth_note):
         section = [f'## {title}', '']
@@ -496,7 +496,7 @@ def write_report(result, out: Path):
             section += [''] + _odometry_table(entry, depth_columns) + ['']
             if len(data['sequences']) > 1:
                 section += ['Per sequence:', ''] + _per_sequence_table(entry) + ['']
-            budget = _budget_table(entry) if key == 'full' else []
+            budget = _budget_table(entry)  # only the full set's rows carry a budget
             if budget:
                 section += ['Error budget: t_err % raw / r_err °/100 m of the same runs with '
                             'part of every frame-to-frame motion taken from the ground truth '
@@ -578,7 +578,7 @@ def command_line(args) -> str:
     parts += [f'--modes {args.modes}'] + (['--baselines'] if args.baselines else [])
     parts += [f'--pft-frames {args.pft_frames}', f'--window {args.window}',
               f'--scale-source {args.scale_source}', f'--max-depth {args.max_depth:g}']
-    if getattr(args, 'max_segment_m', None) is not None:
+    if args.max_segment_m is not None:
         parts.append(f'--max-segment-m {args.max_segment_m:g}')
     if args.set:
         parts.append('--set ' + ' '.join(args.set))
@@ -613,7 +613,7 @@ def run(args) -> dict:
                             f'given: {sorted(models) or "none"}')
     if args.pft_frames is not None and args.pft_frames < 0:
         raise EvalError('--pft-frames must be >= 0 (0: all frames)')
-    max_segment = getattr(args, 'max_segment_m', None)
+    max_segment = args.max_segment_m
     if max_segment is not None and not (math.isfinite(max_segment) and max_segment >= 100):
         raise EvalError(f'--max-segment-m must be at least 100 (the shortest devkit segment), '
                         f'got {max_segment:g}')

@@ -362,8 +362,7 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert result['timing']['4/4+PFT']['pft'] > 0
     assert result['settings']['load_average']['end'] >= 0
     assert full['rows']['4/4']['yaw_rate']['pairs'] == 13
-    # The error budget: every model row, none for the baselines; the exact-motion figures are
-    # the runner's on the re-chained trajectory.
+    # The error budget: every model row of the full set, none for the baselines or the subset.
     budget = full['rows']['4/4']['error_budget']
     assert set(budget) == {'rotation', 'step_length', 'rotation+step_length'}
     assert 'error_budget' not in full['rows']['zero motion']
