@@ -83,6 +83,7 @@ def _overfit(args) -> int:
         'translation_error_rel_first': first.translation_error_rel,
         'translation_error_rel_last': last.translation_error_rel,
         'true_xi': result.true_xi, 'final_xi': result.final_xi,
+        'final_forward_xi': result.final_forward_xi,
         'seconds': last.seconds,
         'history': [vars(h) for h in result.history],
     }

@@ -57,7 +57,8 @@ class OverfitResult:
 
     history: List[OverfitStep]
     true_xi: List[float]
-    final_xi: List[float]
+    final_xi: List[float]  # the estimate the tracker would output (see _estimate)
+    final_forward_xi: List[float]  # the 4-pass forward estimate, log(target_T_source)
     final_depth: torch.Tensor  # [H,W] m
     true_depth: torch.Tensor   # [H,W] m
     target_image: torch.Tensor  # [3,H,W] in [0,1]
@@ -133,5 +134,6 @@ def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
         out.total.backward()
         optimiser.step()
     return OverfitResult(history, true_xi.tolist(), estimate.tolist(),
+                         out.forward[0].xi[0].detach().cpu().tolist(),
                          out.depth_target[0, 0].detach().cpu(), target_depth[0],
                          target[0].cpu())

@@ -3,7 +3,12 @@
 import pytest
 import torch
 
-from tcsfm_ros.training.overfit import overfit_pair, OverfitSettings, pose_errors
+from tcsfm_ros.core import losses
+from tcsfm_ros.core.coupling import source_T_target_from_vector
+from tcsfm_ros.core.geometry import se3
+from tcsfm_ros.core.geometry.warp import inverse_warp, WarpConvention
+from tcsfm_ros.data.street import StreetScene
+from tcsfm_ros.training.overfit import KITTI_00, overfit_pair, OverfitSettings, pose_errors
 
 
 @pytest.fixture(scope='module')
@@ -44,3 +49,39 @@ def test_pose_errors_known_answers():
     assert pose_errors(opposite, truth)[1] == pytest.approx(1.0, abs=1e-6)
     assert pose_errors(torch.zeros(6, dtype=torch.float64), truth)[1] == pytest.approx(1.0)
     assert pose_errors(torch.zeros(6, dtype=torch.float64), truth)[0] == pytest.approx(0.05)
+
+
+def _forward_photometric(result, depth, xi, settings):
+    """Return the objective's forward photometric term for the overfit pair.
+
+    The target rebuilt from the source with ``depth`` ``[H,W]`` (m) and ``xi ~
+    log(target_T_source)``, minimum with the identity error (the automask), out-of-view pixels
+    costing their identity error.
+    """
+    model = settings.config.model
+    intrinsics = KITTI_00.scaled(model.image_width, model.image_height)
+    scene = StreetScene(seed=settings.seed, half_width_m=settings.street_half_width_m)
+    source, _ = scene.render(intrinsics, se3.exp(torch.tensor(result.true_xi,
+                                                              dtype=torch.float64)))
+    target = result.target_image[None]
+    warp = inverse_warp(source[None], depth[None, None].float(),
+                        source_T_target_from_vector(torch.tensor([xi], dtype=torch.float32),
+                                                    model.parameterisation),
+                        intrinsics.batch_matrix(1), WarpConvention(model.warp_convention.value))
+    error = losses.photometric_error(target, warp.image, 0.15, 0.85)
+    identity = losses.photometric_error(target, source[None], 0.15, 0.85)
+    error = torch.where(warp.valid > 0, error, identity)
+    return float(torch.minimum(error, identity).mean())
+
+
+@pytest.mark.slow
+def test_the_exact_depth_and_motion_score_lower_than_the_overfit(result):
+    # Where the overfit ends is not the objective's minimum: the exact scene scores well below
+    # the learned depth with the learned forward estimate on the forward term (measured: 0.060
+    # vs 0.100; the learned depth with the exact motion scores 0.097, a shade better than with
+    # its own estimate, so the forward term alone would still move the pose the right way).
+    settings = OverfitSettings(steps=200, seed=0)
+    learned = _forward_photometric(result, result.final_depth, result.final_forward_xi,
+                                   settings)
+    exact = _forward_photometric(result, result.true_depth, result.true_xi, settings)
+    assert exact < 0.8 * learned, f'exact {exact:.4f}, learned {learned:.4f}'
