@@ -94,8 +94,8 @@ def heldout_sequences(heldout_file, root):
         stamp = folder / 'heldout.json'
         if not stamp.is_file():
             raise EvalError(f'held-out route {seed} is not (completely) rendered: {stamp} is '
-                            'missing; render the set with tcsfm_ros.evaluation.heldout.'
-                            'render_heldout first')
+                            'missing; render the set first: tcsfm synth --heldout'
+                            f'{" " + str(heldout_file) if heldout_file else ""} --out {root}')
         recorded = json.loads(stamp.read_text())
         if recorded != {'seed': seed, 'config_hash': expected_hash}:
             raise EvalError(f'{stamp} records {recorded}, not seed {seed} with config hash '

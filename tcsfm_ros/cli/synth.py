@@ -31,6 +31,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='add independently moving cars (2)')
     parser.add_argument('--format', choices=('kitti', 'bag'), default='kitti',
                         help='output format (default kitti)')
+    parser.add_argument('--heldout', nargs='?', const='', metavar='FILE',
+                        help='render the frozen held-out set of FILE (default '
+                             'config/heldout_synthetic.yaml) into OUT in the KITTI layout, one '
+                             'sequence per seed, as tcsfm eval --heldout-root reads it; seeds, '
+                             'frames, size and moving objects then come from the file. Routes '
+                             'already completely rendered with the same config hash are '
+                             'kept')
     parser.set_defaults(handler=run)
     return parser
 
@@ -41,6 +48,8 @@ def run(args) -> int:
 
     from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence, write_kitti_odometry
 
+    if args.heldout is not None:
+        return _render_heldout(args)
     if args.sequence < 0 or args.sequence > 99:
         print('tcsfm synth: --sequence must be between 0 and 99')
         return 2
@@ -72,4 +81,29 @@ def run(args) -> int:
     seconds = time.perf_counter() - start
     print(f'wrote {args.frames} frames ({args.height}x{args.width}, seed {args.seed}) to '
           f'{folder} in {seconds:.1f} s ({args.frames / seconds:.1f} frames/s)')
+    return 0
+
+
+def _render_heldout(args) -> int:
+    """Render the held-out set ``args.heldout`` names into ``args.out``; return the exit code."""
+    from tqdm import tqdm
+
+    from tcsfm_ros.evaluation.heldout import load_heldout, render_heldout
+
+    if args.format != 'kitti':
+        print('tcsfm synth: --heldout writes the KITTI layout only (drop --format bag)')
+        return 2
+    try:
+        heldout = load_heldout(args.heldout or None)
+    except (OSError, ValueError) as error:
+        print(f'tcsfm synth: cannot read the held-out set: {error}')
+        return 2
+    start = time.perf_counter()
+    with tqdm(total=len(heldout.seeds) * heldout.frames, unit='frame', desc='heldout') as bar:
+        folders = render_heldout(heldout, args.out, progress=lambda frame: bar.update(1))
+    seconds = time.perf_counter() - start
+    print(f'held-out set {heldout.config_hash()[:12]}: seeds '
+          f'{", ".join(str(seed) for seed in heldout.seeds)} ({heldout.frames} frames each, '
+          f'{heldout.height}x{heldout.width}) in {Path(args.out) / "sequences"} '
+          f'({seconds:.1f} s; {len(folders)} routes)')
     return 0

@@ -16,7 +16,7 @@ from tcsfm_ros.core.config import ScaleConfig
 from tcsfm_ros.data.kitti import KittiRawDrive
 from tcsfm_ros.data.synthetic import read_poses, SyntheticConfig, SyntheticSequence
 from tcsfm_ros.evaluation import baselines, kitti_odometry
-from tcsfm_ros.evaluation.heldout import load_heldout, render_heldout
+from tcsfm_ros.evaluation.heldout import load_heldout
 from tcsfm_ros.evaluation.runner import (constant_depth_floor, evaluate_depth_maps,
                                          evaluate_odometry, frame_yaws, pool_odometry,
                                          resize_depth, segment_lengths, track_sequence,
@@ -306,8 +306,22 @@ def tiny_heldout(tmp_path_factory):
     folder = tmp_path_factory.mktemp('heldout')
     settings = folder / 'heldout.yaml'
     settings.write_text('seeds: [905]\nframes: 14\nwidth: 192\nheight: 64\nmoving_objects: 1\n')
-    render_heldout(load_heldout(settings), folder / 'root')
+    # Rendered as a user does, by the command the eval's error message names.
+    assert main(['synth', '--heldout', str(settings), '--out', str(folder / 'root')]) == 0
+    stamp = json.loads((folder / 'root' / 'sequences' / '905' / 'heldout.json').read_text())
+    assert stamp == {'seed': 905, 'config_hash': load_heldout(settings).config_hash()}
     return settings, folder / 'root'
+
+
+def test_tcsfm_synth_heldout_refuses_a_bad_set_file(tmp_path, capsys):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('seeds: [905]\nframes: 14\n')
+    assert main(['synth', '--heldout', str(bad), '--out', str(tmp_path / 'root')]) == 2
+    assert "missing keys ['width', 'height', 'moving_objects']" in capsys.readouterr().out
+    assert main(['synth', '--heldout', str(bad), '--format', 'bag',
+                 '--out', str(tmp_path / 'root')]) == 2
+    assert 'KITTI layout only' in capsys.readouterr().out
+    assert not (tmp_path / 'root').exists()
 
 
 def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsys):
@@ -426,7 +440,9 @@ def test_tcsfm_eval_refuses_what_it_cannot_evaluate(tiny_models, tiny_heldout, t
     # A folder that is not (completely) rendered is never rendered into.
     empty = tmp_path / 'empty'
     assert main(base + ['--heldout-root', str(empty), '--modes', '4/4']) == 2
-    assert 'not (completely) rendered' in capsys.readouterr().err
+    message = capsys.readouterr().err
+    assert 'not (completely) rendered' in message
+    assert f'tcsfm synth --heldout {settings} --out {empty}' in message
     assert not empty.exists()
 
 
