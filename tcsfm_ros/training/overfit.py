@@ -58,7 +58,7 @@ class OverfitResult:
     history: List[OverfitStep]
     true_xi: List[float]
     final_xi: List[float]  # the estimate the tracker would output (see _estimate)
-    final_forward_xi: List[float]  # the 4-pass forward estimate, log(target_T_source)
+    final_forward_xi: List[float]  # 4-pass forward estimate ~ log(target_T_source), [6]
     final_depth: torch.Tensor  # [H,W] m
     true_depth: torch.Tensor   # [H,W] m
     target_image: torch.Tensor  # [3,H,W] in [0,1]
