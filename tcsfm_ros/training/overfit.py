@@ -12,6 +12,7 @@ import time
 from typing import List
 
 import torch
+from torch import nn
 
 from tcsfm_ros.core.checkpoint import build_networks
 from tcsfm_ros.core.config import Config, EgomotionConfig, LossConfig, ModelConfig
@@ -33,6 +34,10 @@ class OverfitSettings:
     learning_rate: float = 3e-4  # depth; the egomotion network gets twice this (as the paper)
     motion: tuple = (0.05, 0.0, 1.0, 0.0, 0.03, 0.0)  # log(target_T_source), [t, r]
     street_half_width_m: float = 3.0
+    # Replace the depth network by the rendered exact depth of both views (clipped to the
+    # model's depth range), so that only the egomotion network learns: a diagnostic that
+    # separates the egomotion side (network, coupling, loss) from depth learning.
+    exact_depth: bool = False
     config: Config = field(default_factory=lambda: Config(
         model=ModelConfig(image_height=64, image_width=192, encoder_width=16,
                           egomotion_channels=(16, 16, 32, 32, 64, 64, 64)),
@@ -94,6 +99,30 @@ def _estimate(out, config: Config) -> torch.Tensor:
     return forward[0]
 
 
+class ExactDisparity(nn.Module):
+    """A stand-in depth network that answers with fixed sigmoid disparities.
+
+    Args:
+        depths: ``[N,1,H,W]`` z-depth (m) of the ``N`` views the objective passes, in its
+            order (target first, then the sources); clipped to ``[min_depth, max_depth]``.
+        model: the depth range that maps depth to the sigmoid output.
+
+    """
+
+    def __init__(self, depths: torch.Tensor, model: ModelConfig):
+        super().__init__()
+        depths = depths.clamp(model.min_depth, model.max_depth)
+        low, high = 1.0 / model.max_depth, 1.0 / model.min_depth
+        self.register_buffer('sigma', (1.0 / depths - low) / (high - low))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Return the stored ``[N,1,H,W]`` sigmoid disparity for ``images`` ``[N,3,H,W]``."""
+        if images.shape[0] != self.sigma.shape[0] or images.shape[-2:] != self.sigma.shape[-2:]:
+            raise ValueError(f'ExactDisparity holds {tuple(self.sigma.shape)}, got images '
+                             f'{tuple(images.shape)}')
+        return self.sigma
+
+
 def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
                  progress=None) -> OverfitResult:
     """Render a pair, then run ``settings.steps`` Adam steps of the full objective.
@@ -106,10 +135,12 @@ def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
     scene = StreetScene(seed=settings.seed, half_width_m=settings.street_half_width_m)
     true_xi = torch.tensor(settings.motion, dtype=torch.float64)
     target, target_depth = scene.render(intrinsics, torch.eye(4, dtype=torch.float64))
-    source, _ = scene.render(intrinsics, se3.exp(true_xi))
+    source, source_depth = scene.render(intrinsics, se3.exp(true_xi))
     target, source = target[None].to(device), source[None].to(device)
     k = intrinsics.batch_matrix(1, device=device)
     depth_network, egomotion_network = build_networks(model)
+    if settings.exact_depth:
+        depth_network = ExactDisparity(torch.stack([target_depth, source_depth]), model)
     depth_network.to(device).train()
     egomotion_network.to(device).train()
     optimiser = torch.optim.Adam([

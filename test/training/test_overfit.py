@@ -1,5 +1,7 @@
 """The full objective learns: an overfit of fresh networks to one rendered pair."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -8,7 +10,8 @@ from tcsfm_ros.core.coupling import source_T_target_from_vector
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.warp import inverse_warp, WarpConvention
 from tcsfm_ros.data.street import StreetScene
-from tcsfm_ros.training.overfit import KITTI_00, overfit_pair, OverfitSettings, pose_errors
+from tcsfm_ros.training.overfit import (ExactDisparity, KITTI_00, overfit_pair, OverfitSettings,
+                                        pose_errors)
 
 
 @pytest.fixture(scope='module')
@@ -26,10 +29,10 @@ def test_photometric_loss_falls_by_a_third(result):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason='known shortfall: from random weights on one pair, the '
-                   'two directions of the shared egomotion network pull against each other; '
-                   'reconstructing the earlier view from the later one does not converge even '
-                   'for a free pose with exact depth (test_photometric_landscape.py), and it '
-                   'drags the 4-pass estimate (measured: the README, tcsfm overfit)')
+                   'identity automask keeps the egomotion network from the motion even with '
+                   'the exact depth, and without it a learned depth trades yaw for sideways '
+                   'motion (test_with_the_exact_depth_..., test_photometric_landscape.py; '
+                   'measured: the README, tcsfm overfit)')
 def test_pose_error_halves(result):
     first, last = result.history[0], result.history[-1]
     assert last.rotation_error_rad <= 0.5 * first.rotation_error_rad
@@ -85,3 +88,32 @@ def test_the_exact_depth_and_motion_score_lower_than_the_overfit(result):
                                    settings)
     exact = _forward_photometric(result, result.true_depth, result.true_xi, settings)
     assert exact < 0.8 * learned, f'exact {exact:.4f}, learned {learned:.4f}'
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_with_the_exact_depth_the_egomotion_network_learns_the_motion(seed):
+    # The egomotion side alone (network, 4-pass coupling with gradients through the passes,
+    # forward + inverse, the paper loss without the automask): with the rendered depth in place
+    # of the depth network it recovers a causal 1 m / 0.03 rad motion from random weights
+    # (measured: rotation 0.030 -> <= 0.0005 rad, translation direction -> <= 0.003 on seeds
+    # 0-2). With the automask, or with a learned depth, it does not (README, tcsfm overfit).
+    base = OverfitSettings()
+    config = dataclasses.replace(base.config, loss=dataclasses.replace(base.config.loss,
+                                                                       automask=False))
+    result = overfit_pair(OverfitSettings(seed=seed, motion=(-0.05, 0.0, -1.0, 0.0, -0.03, 0.0),
+                                          exact_depth=True, config=config))
+    first, last = result.history[0], result.history[-1]
+    assert last.photometric <= 0.3 * first.photometric
+    assert last.rotation_error_rad <= 0.1 * first.rotation_error_rad
+    assert last.translation_error_rel <= 0.1 * first.translation_error_rel
+    # The depth the objective saw is the rendered one, within the model's range.
+    assert torch.allclose(result.final_depth, result.true_depth.clamp(1.0, 80.0), rtol=1e-4)
+
+
+def test_exact_disparity_refuses_other_images():
+    model = OverfitSettings().config.model
+    network = ExactDisparity(torch.full((2, 1, 4, 6), 10.0), model)
+    assert network(torch.zeros(2, 3, 4, 6)).shape == (2, 1, 4, 6)
+    with pytest.raises(ValueError, match=r'holds \(2, 1, 4, 6\), got images \(1, 3, 4, 6\)'):
+        network(torch.zeros(1, 3, 4, 6))
