@@ -271,12 +271,16 @@ def test_latest_mode_stays_bounded_and_counts_drops():
         assert 0 < len(burst) < sent
         latencies = sorted(t - _stamp_ns(m) * 1e-9 for t, m in burst)
         # No backlog: a queue of the 80 burst frames would add one tracker time per frame
-        # queued. The median bounds the typical frame; the max allows one scheduler hiccup.
+        # queued, so the latencies would grow frame after frame. The median bounds the typical
+        # frame; all but two frames must stay within 5 tracker times, which allows scheduler
+        # stalls (seen once on an idle machine: two frames at 1.3 and 3.8 s among 11) but not
+        # a growing queue.
         median = latencies[len(latencies) // 2]
         assert median <= 2 * tracker_s + 0.05, \
             f'median {median:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
-        assert latencies[-1] <= 5 * tracker_s + 0.2, \
-            f'max {latencies[-1]:.3f} s, tracker {tracker_s:.3f} s, all {latencies}'
+        slow = [latency for latency in latencies if latency > 5 * tracker_s + 0.2]
+        assert len(slow) <= 2, \
+            f'{len(slow)} frames over {5 * tracker_s + 0.2:.3f} s, all {latencies}'
         assert diagnostics
         values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
         assert int(values['dropped']) > 0
