@@ -19,6 +19,7 @@ from tcsfm_ros.core.config import Config, EgomotionConfig, LossConfig, ModelConf
 from tcsfm_ros.core.coupling import combine_forward_inverse
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.networks.depth import depth_to_sigma
 from tcsfm_ros.core.objective import self_supervised_objective
 from tcsfm_ros.data.street import StreetScene
 
@@ -112,8 +113,7 @@ class ExactDisparity(nn.Module):
     def __init__(self, depths: torch.Tensor, model: ModelConfig):
         super().__init__()
         depths = depths.clamp(model.min_depth, model.max_depth)
-        low, high = 1.0 / model.max_depth, 1.0 / model.min_depth
-        self.register_buffer('sigma', (1.0 / depths - low) / (high - low))
+        self.register_buffer('sigma', depth_to_sigma(depths, model.min_depth, model.max_depth))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Return the stored ``[N,1,H,W]`` sigmoid disparity for ``images`` ``[N,3,H,W]``."""

@@ -92,9 +92,7 @@ class DepthNetwork(nn.Module):
         and from there view synthesis pulls the motion the wrong way. Starting at the geometric
         mean of the range (the middle in log depth) is a neutral prior.
         """
-        disparity = 1.0 / depth
-        min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
-        sigma = min(max((disparity - min_disp) / (max_disp - min_disp), 1e-4), 1 - 1e-4)
+        sigma = min(max(depth_to_sigma(depth, min_depth, max_depth), 1e-4), 1 - 1e-4)
         head = self.predict_disps[0][0].conv
         head.weight.mul_(0.1)
         head.bias.fill_(math.log(sigma / (1.0 - sigma)))
@@ -157,3 +155,14 @@ def flip_post_process(disparity: torch.Tensor, disparity_of_flipped: torch.Tenso
     other = torch.flip(disparity_of_flipped, [-1])
     mean = 0.5 * (disparity + other)
     return right * disparity + left * other + (1.0 - left - right) * mean
+
+
+def depth_to_sigma(depth, min_depth: float, max_depth: float):
+    """Return the sigmoid output that :func:`disparity_to_depth` maps to ``depth``.
+
+    ``depth``: a float or a tensor (any shape), in the unit of the two bounds; the inverse of
+    ``disp = 1/max + (1/min - 1/max) sigma``, so depths in ``[min_depth, max_depth]`` give
+    ``sigma`` in ``[0, 1]`` (nothing is clipped here).
+    """
+    min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
+    return (1.0 / depth - min_disp) / (max_disp - min_disp)
