@@ -54,27 +54,33 @@ def test_pose_errors_known_answers():
     assert pose_errors(torch.zeros(6, dtype=torch.float64), truth)[0] == pytest.approx(0.05)
 
 
-def _forward_photometric(result, depth, xi, settings):
-    """Return the objective's forward photometric term for the overfit pair.
+def _forward_photometric_term(settings, result):
+    """Return ``score(depth, xi)``: the objective's forward photometric term for the pair.
 
     The target rebuilt from the source with ``depth`` ``[H,W]`` (m) and ``xi ~
-    log(target_T_source)``, minimum with the identity error (the automask), out-of-view pixels
-    costing their identity error.
+    log(target_T_source)``, out-of-view pixels never winning, then the per-pixel minimum with
+    the identity error (the automask, ``losses.min_reprojection_with_automask``).
     """
-    model = settings.config.model
+    model, loss = settings.config.model, settings.config.loss
     intrinsics = KITTI_00.scaled(model.image_width, model.image_height)
     scene = StreetScene(seed=settings.seed, half_width_m=settings.street_half_width_m)
     source, _ = scene.render(intrinsics, se3.exp(torch.tensor(result.true_xi,
                                                               dtype=torch.float64)))
-    target = result.target_image[None]
-    warp = inverse_warp(source[None], depth[None, None].float(),
-                        source_T_target_from_vector(torch.tensor([xi], dtype=torch.float32),
-                                                    model.parameterisation),
-                        intrinsics.batch_matrix(1), WarpConvention(model.warp_convention.value))
-    error = losses.photometric_error(target, warp.image, 0.15, 0.85)
-    identity = losses.photometric_error(target, source[None], 0.15, 0.85)
-    error = torch.where(warp.valid > 0, error, identity)
-    return float(torch.minimum(error, identity).mean())
+    source, target = source[None], result.target_image[None]
+    identity = losses.photometric_error(target, source, loss.l1_weight, loss.ssim_weight)
+
+    def score(depth, xi):
+        warp = inverse_warp(source, depth[None, None].float(),
+                            source_T_target_from_vector(torch.tensor([xi], dtype=torch.float32),
+                                                        model.parameterisation),
+                            intrinsics.batch_matrix(1),
+                            WarpConvention(model.warp_convention.value))
+        error = losses.photometric_error(target, warp.image, loss.l1_weight, loss.ssim_weight)
+        error = torch.where(warp.valid > 0, error, identity)
+        minimum, _ = losses.min_reprojection_with_automask([error], [identity])
+        return float(minimum.mean())
+
+    return score
 
 
 @pytest.mark.slow
@@ -83,10 +89,9 @@ def test_the_exact_depth_and_motion_score_lower_than_the_overfit(result):
     # the learned depth with the learned forward estimate on the forward term (measured: 0.060
     # vs 0.100; the learned depth with the exact motion scores 0.097, a shade better than with
     # its own estimate, so the forward term alone would still move the pose the right way).
-    settings = OverfitSettings(steps=200, seed=0)
-    learned = _forward_photometric(result, result.final_depth, result.final_forward_xi,
-                                   settings)
-    exact = _forward_photometric(result, result.true_depth, result.true_xi, settings)
+    score = _forward_photometric_term(OverfitSettings(steps=200, seed=0), result)
+    learned = score(result.final_depth, result.final_forward_xi)
+    exact = score(result.true_depth, result.true_xi)
     assert exact < 0.8 * learned, f'exact {exact:.4f}, learned {learned:.4f}'
 
 
@@ -108,7 +113,9 @@ def test_with_the_exact_depth_the_egomotion_network_learns_the_motion(seed):
     assert last.rotation_error_rad <= 0.1 * first.rotation_error_rad
     assert last.translation_error_rel <= 0.1 * first.translation_error_rel
     # The depth the objective saw is the rendered one, within the model's range.
-    assert torch.allclose(result.final_depth, result.true_depth.clamp(1.0, 80.0), rtol=1e-4)
+    model = config.model
+    assert torch.allclose(result.final_depth,
+                          result.true_depth.clamp(model.min_depth, model.max_depth), rtol=1e-4)
 
 
 def test_exact_disparity_refuses_other_images():
