@@ -156,7 +156,7 @@ class Harness:
         self.max_path_length = 0
         self.last_path_length = 0
         self.diagnostics = []       # (level, message, values)
-        self.logs = []              # (level, text) of this vo_node
+        self.logs = []              # (level, text, monotonic time received) of this vo_node
         self.io.create_subscription(Odometry, 'odom', self._on_odometry, RELIABLE)
         self.io.create_subscription(PathMsg, 'path', self._on_path, RELIABLE)
         self.io.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
@@ -211,7 +211,7 @@ class Harness:
 
     def _on_log(self, msg):
         if msg.name == self.logger_name:
-            self.logs.append((msg.level, msg.msg))
+            self.logs.append((msg.level, msg.msg, time.monotonic()))
 
     # -- sending ------------------------------------------------------------------------
     def next_stamp(self) -> int:
@@ -351,7 +351,15 @@ def _counter(harness, name):
 
 
 def _lines(harness, since, text):
-    return [(level, line) for level, line in harness.logs[since:] if text in line]
+    """Return the node's log lines (level, text, received) since ``since`` with ``text``."""
+    return [entry for entry in harness.logs[since:] if text in entry[1]]
+
+
+def _logged_lines(harness, since, text):
+    """Wait for a line with ``text`` (/rosout is asynchronous), then for any duplicate."""
+    _until(lambda: _lines(harness, since, text), 20, f'a log line with {text!r}')
+    time.sleep(0.5)
+    return _lines(harness, since, text)
 
 
 @pytest.mark.parametrize('send,log_text,level,diag_text,counter',
@@ -369,8 +377,7 @@ def test_bad_input_one_line_a_status_and_good_frames_go_on(bad_input_node, send,
     status = h.diagnostic(diagnostics, lambda d: diag_text in d[1], what=repr(diag_text))
     assert status[0] == level, status
     assert log_text in status[2]['last_problem']
-    time.sleep(0.5)  # /rosout is asynchronous
-    lines = _lines(h, logs, log_text)
+    lines = _logged_lines(h, logs, log_text)
     assert len(lines) == 1, f'{len(lines)} log lines for {log_text!r}: {lines}'
     assert lines[0][0] == LOG_WARN
     assert all(finite for _, finite, _ in h.odometry), 'a non-finite Odometry was published'
@@ -392,9 +399,8 @@ def test_frames_wait_for_camera_info_then_all_go_through():
         status = h.diagnostic(0, lambda d: d[1] == 'waiting for camera_info',
                               what='waiting for camera_info')
         assert status[0] == WARN and status[2]['processed'] == '0'
-        time.sleep(0.5)
+        lines = _logged_lines(h, 0, 'no camera_info received yet')
         assert not h.odometry
-        lines = _lines(h, 0, 'no camera_info received yet')
         assert len(lines) == 1, lines  # five images, one (throttled) line
         assert 'camera_info' in lines[0][1]
         h.info_pub.publish(_info_msg(stamps[0]))
@@ -435,8 +441,7 @@ def test_compressed_images_that_do_not_decode():
             assert h.odometry_for(good())[1]
             status = h.diagnostic(diagnostics, lambda d: text in d[1], what=repr(text))
             assert status[0] == WARN and status[1].startswith('rejecting input: ')
-            time.sleep(0.5)
-            assert len(_lines(h, logs, text)) == 1, h.logs[logs:]
+            assert len(_logged_lines(h, logs, text)) == 1, h.logs[logs:]
         assert h.node._worker.is_alive()
     finally:
         h.close()
@@ -507,7 +512,6 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
     before, restarts = _counter(h, counter), h.node._session.restarts
     published = len(h.odometry)
     h.faulty[network].mode = mode
-    fault_time = time.monotonic()
     try:
         bad = h.send_good()
         _until(lambda: _counter(h, counter) > before, 30, f'{counter} to grow')
@@ -525,16 +529,17 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
     assert status[1].startswith((diag_text, 'frames failed: ')), status
     if mode == 'oom':
         assert int(status[2]['out_of_memory']) >= 1
-    time.sleep(0.5)
-    lines = _lines(h, logs, log_text)
+    lines = _logged_lines(h, logs, log_text)
     assert len(lines) == 1 and lines[0][0] == LOG_ERROR, h.logs[logs:]
     assert h.node._worker.is_alive()
     for _ in range(2):
         h.odometry_for(h.send_good())
     since = len(h.diagnostics)
     h.diagnostic(since, lambda d: d[1] in RUNNING, what='no problem reported again')
-    # The next fault of the same kind (NaN, then Inf) logs a line of its own.
-    time.sleep(max(0.0, fault_time + PROBLEM_LOG_PERIOD_S + 0.2 - time.monotonic()))
+    # The next fault of the same kind (NaN, then Inf) must log a line of its own, so wait out
+    # the throttle period from when the node logged this one (no later than it arrived here).
+    logged_by = lines[0][2]
+    time.sleep(max(0.0, logged_by + PROBLEM_LOG_PERIOD_S + 0.2 - time.monotonic()))
 
 
 def test_a_stalled_worker_is_reported(faulty_node):
