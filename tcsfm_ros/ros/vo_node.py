@@ -187,6 +187,12 @@ class VoNode(Node):
             if found is None:
                 raise StartupError(f'model_path: not set, and {no_model_message()}')
             path = str(found)
+            # The default must not pass for a model of the robot's camera: say what it is.
+            self.get_logger().warning(
+                f'model_path not set: using the shipped model {path}, trained on synthetic '
+                'images only (for the demo and tests); it gives no usable odometry or depth on '
+                'a real camera. Set model_path to a model trained on your camera (tcsfm train) '
+                "or the authors' best_model.pt with model_preset:=authors_kitti")
         checkpoint = load_checkpoint(path, self.params.model_preset or None)
         self.get_logger().info(f'model {path} ({checkpoint.metadata.get("source_format")})')
         return checkpoint.networks('cpu'), checkpoint.config

@@ -622,6 +622,32 @@ def test_node_refuses_a_malicious_checkpoint_without_running_it(tmp_path):
     assert not marker.exists(), 'loading the checkpoint ran its payload'
 
 
+def test_without_model_path_the_node_says_it_runs_the_synthetic_model():
+    # The shipped model is the default; a robot must not take it for a model of its camera.
+    process = subprocess.Popen([VO_NODE], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+    output = []
+    reader = threading.Thread(target=lambda: output.extend(process.stdout), daemon=True)
+    reader.start()
+    try:
+        _until(lambda: any('tracking on' in line for line in output) or
+               process.poll() is not None, 60, 'the node to start tracking')
+        assert process.poll() is None, ''.join(output)
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=30)
+        reader.join(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    text = ''.join(output)
+    assert process.returncode == 0, text
+    warning = [line for line in output if 'model_path not set' in line]
+    assert len(warning) == 1 and '[WARN]' in warning[0], text
+    assert 'tcsfm_synthetic.pt' in warning[0] and 'synthetic images only' in warning[0]
+    assert 'model_preset:=authors_kitti' in warning[0]
+
+
 def test_sigterm_while_a_frame_is_in_hand_shuts_down_cleanly(checkpoint):
     # Per-frame fine-tuning makes one frame take far longer than 5 s: SIGTERM lands inside it.
     process = subprocess.Popen(
