@@ -306,7 +306,12 @@ def evaluate_lidar(drive, models, modes, args, say):
             count = sets[key]['frames']
             result = evaluate_depth_maps(gts[:count], tracked.depth[:count], crop='garg',
                                          max_depth=args.max_depth)
+            # Also scored like the data README's floor (no crop, 80 m), to compare like for like.
+            whole = evaluate_depth_maps(gts[:count], tracked.depth[:count], crop=None,
+                                        max_depth=80.0)
             sets[key]['rows'][label] = {'depth': {a: m.as_dict() for a, m in result.items()},
+                                        'depth_no_crop_80m': {a: m.as_dict()
+                                                              for a, m in whole.items()},
                                         'runs': _run_record(tracked.head(count))}
     for entry in sets.values():
         entry['depth_floor'] = constant_depth_floor(gts[:entry['frames']], crop='garg',
@@ -535,6 +540,16 @@ def write_report(result, out: Path):
         floor = data['floor_no_crop_80m']
         lines += [f"Constant-depth floor without the crop (the data README's sanity figure, "
                   f'0.403): Abs Rel {floor["abs_rel"]:.5f}.', '']
+        rows = data['full']['rows']
+        if rows:
+            lines += ['Without the crop (whole image, GT in (1e-3, 80) m, all frames), '
+                      'median-scaled Abs Rel / δ<1.25 against that floor:', '',
+                      '| method | Abs Rel | δ<1.25 | beats the floor |', '|---|---|---|---|']
+            for label, row in rows.items():
+                median = row['depth_no_crop_80m']['median']
+                lines.append(f'| {label} | {median["abs_rel"]:.3f} | {median["a1"]:.3f} | '
+                             f'{"yes" if median["abs_rel"] < floor["abs_rel"] else "no"} |')
+            lines += ['']
     lines += ['## Timing', '', f'ms per frame on `{settings["device"]}` with '
               f'{settings["threads"]} torch thread(s) ({settings["machine"]}); mean over the '
               'frames of every run of the mode.' + _load_text(settings.get('load_average')),

@@ -372,6 +372,12 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert lidar['frames'] == 30 and 'subset' in lidar
     assert round(lidar['floor_no_crop_80m']['abs_rel'], 3) == 0.403
     assert lidar['full']['rows']['1/1']['depth']['none']['crop'] == 'garg'
+    # Also scored as the floor is (no crop, 80 m), so the two compare like for like.
+    whole = lidar['full']['rows']['1/1']['depth_no_crop_80m']['median']
+    assert whole['crop'] is None and whole['max_depth_m'] == 80.0
+    assert whole['abs_rel'] != lidar['full']['rows']['1/1']['depth']['median']['abs_rel']
+    verdict = 'yes' if whole['abs_rel'] < lidar['floor_no_crop_80m']['abs_rel'] else 'no'
+    assert f"| 1/1 | {whole['abs_rel']:.3f} | {whole['a1']:.3f} | {verdict} |" in report
     assert set(lidar['subset']['rows']) == {'1/1', '4/4', '4/4+PFT'}
     assert result['timing']['4/4+PFT']['pft'] > 0
     assert result['settings']['load_average']['end'] >= 0
