@@ -517,11 +517,11 @@ def _node_harness(args) -> int:
     of one machine), so ``receipt - stamp`` is the end-to-end latency of each frame.
     """
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CameraInfo, Image
-    import threading
+
+    from tcsfm_ros.ros.spinning import Spinner
     spec = json.loads(Path(args.node_harness).read_text())
     reliable = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     context = rclpy.Context()
@@ -533,10 +533,7 @@ def _node_harness(args) -> int:
     odometry = node.create_subscription(Odometry, 'odom', lambda msg: received.setdefault(
         msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, time.time_ns()),
         reliable)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = Spinner(context, [node]).start()
     height, width, camera = _node_camera(spec)
     frames = _texture_frames(spec['latency_frames'] + spec['sustained_frames'], (height, width))
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
@@ -587,8 +584,7 @@ def _node_harness(args) -> int:
         'latency': [[s, received.get(s)] for s in latency_stamps],
         'sustained': [[s, received.get(s)] for s in sustained_stamps],
         'published_s': published_s, 'received': len(received)}))
-    executor.shutdown()
-    thread.join(5.0)
+    spinner.stop()
     node.destroy_node()
     rclpy.shutdown(context=context)
     return 0
@@ -597,14 +593,13 @@ def _node_harness(args) -> int:
 def _node_driver(args) -> int:
     """Run vo_node in this process and the camera harness in a child; write the figures."""
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
-    import threading
     import torch
 
     from tcsfm_ros.core.checkpoint import build_networks
     from tcsfm_ros.core.config import Config, ModelConfig
     from tcsfm_ros.core.tracker import Tracker
+    from tcsfm_ros.ros.spinning import Spinner
     from tcsfm_ros.ros.vo_node import VoNode
     spec = json.loads(Path(args.node_driver).read_text())
     torch.set_num_threads(spec['threads'])
@@ -639,10 +634,7 @@ def _node_driver(args) -> int:
             finally:
                 _tracked[stamp_ns] = 1e3 * (time.perf_counter() - start)
         vo.tracker.track = timed_track  # instrumentation only: times the node's own tracker
-        executor = MultiThreadedExecutor(num_threads=2, context=context)
-        executor.add_node(vo)
-        thread = threading.Thread(target=executor.spin, daemon=True)
-        thread.start()
+        spinner = Spinner(context, [vo]).start()  # the executor vo_node's main uses
         with tempfile.TemporaryDirectory() as folder:
             harness_spec = dict(spec, namespace=namespace, out=str(Path(folder) / 'h.json'))
             spec_path = Path(folder) / 'spec.json'
@@ -660,8 +652,7 @@ def _node_driver(args) -> int:
         node_counts = {'received': counters.received, 'processed': counters.processed,
                        'dropped': counters.dropped, 'rejected': counters.rejected,
                        'failed': counters.failed, 'tracked': len(tracked)}
-        executor.shutdown()
-        thread.join(5.0)
+        spinner.stop()
         vo.destroy_node()
         rclpy.shutdown(context=context)
         results['modes'][mode] = _node_figures(recorded, tracked, spec)
@@ -729,7 +720,7 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
             result = json.loads(Path(spec['out']).read_text())
         result['label'] = label
         result['conditions'] = (
-            f'vo_node (MultiThreadedExecutor, 2 threads) in one process, the camera and the '
+            f'vo_node (SingleThreadedExecutor, as its main) in one process, the camera and the '
             f'Odometry recorder in a second, over Fast DDS on loopback in a private network '
             f'namespace; rgb8 {NODE_IMAGE_SIZE[1]}x{NODE_IMAGE_SIZE[0]} images with CameraInfo; '
             f'latency: one frame in flight; sustained: {spec["sustained_frames"]} frames '

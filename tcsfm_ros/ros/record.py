@@ -14,10 +14,10 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from tcsfm_ros.ros.play import message_class, play, PlayStats
+from tcsfm_ros.ros.spinning import Spinner
 
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -92,8 +92,8 @@ def play_and_record(bag, play_topics: Sequence[str], record_topics: Dict[str, st
     lock = threading.Lock()
     last_arrival = [time.monotonic()]
     diagnostics: List = []  # (monotonic time, {key: value})
-    executor = MultiThreadedExecutor(num_threads=2, context=context)
     recorder = rclpy.create_node('tcsfm_recorder', context=context)
+    spinner = Spinner(context)
     try:
         for topic, msgtype in record_topics.items():
             def keep(data, topic=topic, msgtype=msgtype):
@@ -111,8 +111,7 @@ def play_and_record(bag, play_topics: Sequence[str], record_topics: Dict[str, st
                         diagnostics.append((time.monotonic(),
                                             {kv.key: kv.value for kv in status.values}))
         recorder.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-        executor.add_node(recorder)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.add_node(recorder)
         spinner.start()
 
         deadline = time.monotonic() + discovery_timeout_s
@@ -166,7 +165,7 @@ def play_and_record(bag, play_topics: Sequence[str], record_topics: Dict[str, st
             run.diagnostics = dict(after[-1] if after else
                                    (diagnostics[-1][1] if diagnostics else {}))
     finally:
-        executor.shutdown()
+        spinner.stop()
         recorder.destroy_node()
         rclpy.try_shutdown(context=context)
     return run

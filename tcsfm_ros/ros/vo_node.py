@@ -23,7 +23,7 @@ import numpy as np
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -460,7 +460,11 @@ def main(args=None):
         print(f'vo_node: cannot start: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 1
-    executor = MultiThreadedExecutor(num_threads=2)
+    # The callbacks only convert and enqueue, and share the node's one mutually exclusive
+    # group: one thread runs them as fast as two would. Running them in this thread also
+    # means none is in flight at executor.shutdown(), which in this rclpy does not wait for
+    # them (a callback finishing later fails on the destroyed guard condition and is printed).
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         while not stop.is_set() and rclpy.ok():

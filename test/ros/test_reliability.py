@@ -642,6 +642,7 @@ def test_without_model_path_the_node_says_it_runs_the_synthetic_model():
             process.wait()
     text = ''.join(output)
     assert process.returncode == 0, text
+    assert 'Traceback' not in text and 'never retrieved' not in text, text
     warning = [line for line in output if 'model_path not set' in line]
     assert len(warning) == 1 and '[WARN]' in warning[0], text
     assert 'tcsfm_synthetic.pt' in warning[0] and 'synthetic images only' in warning[0]
@@ -690,6 +691,7 @@ def test_sigterm_while_a_frame_is_in_hand_shuts_down_cleanly(checkpoint):
         assert process.returncode == 0, output
         assert time.monotonic() - started < 15, f'took {time.monotonic() - started:.1f} s'
         assert 'Traceback' not in output and 'terminate called' not in output, output
+        assert 'never retrieved' not in output, output  # no callback left to fail at shutdown
         # The frame in hand (2,000 fine-tuning epochs) outlived the 5 s wait: abandoned.
         assert 'abandoning it' in output, output
         assert len(odometry) < 4, 'every frame finished before SIGTERM: not mid-frame'
