@@ -1,6 +1,7 @@
 """Entry point of the ``tcsfm`` command."""
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 import sys
@@ -57,11 +58,17 @@ def _overfit(args) -> int:
     import cv2
     import numpy as np
 
-    from tcsfm_ros.training.overfit import overfit_pair, OverfitSettings
+    from tcsfm_ros.training.overfit import CAUSAL_MOTION, overfit_pair, OverfitSettings
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = OverfitSettings(steps=args.steps, seed=args.seed)
+    settings = OverfitSettings(steps=args.steps, seed=args.seed, initial_model=args.init_model)
+    if args.pair == 'causal':
+        settings = dataclasses.replace(settings, motion=CAUSAL_MOTION)
+    if args.init_model is not None and not Path(args.init_model).is_file():
+        print(f'tcsfm overfit: --init-model {args.init_model}: no such file', file=sys.stderr)
+        return 2
+    start = (f'both networks initialised from {args.init_model}' if args.init_model else
+             'randomly initialised networks')
 
     def progress(record):
         if record.step % 20 == 0 or record.step == settings.steps:
@@ -70,11 +77,17 @@ def _overfit(args) -> int:
                   f'  translation error {record.translation_error_rel:.3f}  '
                   f'{record.seconds:6.1f} s', flush=True)
 
-    result = overfit_pair(settings, progress=progress)
+    try:
+        result = overfit_pair(settings, progress=progress)
+    except ValueError as error:  # an --init-model of another architecture
+        print(f'tcsfm overfit: {error}', file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
     first, last = result.history[0], result.history[-1]
     metrics = {
-        'what': 'overfit of randomly initialised networks to one rendered pair, full paper loss',
-        'steps': settings.steps, 'seed': settings.seed,
+        'what': f'overfit to one rendered pair, full paper loss, {start}',
+        'steps': settings.steps, 'seed': settings.seed, 'pair': args.pair,
+        'initial_model': args.init_model,
         'config': settings.config.to_dict(),
         'photometric_first': first.photometric, 'photometric_last': last.photometric,
         'photometric_cut': 1.0 - last.photometric / first.photometric,
@@ -99,9 +112,10 @@ def _overfit(args) -> int:
     cv2.imwrite(str(out / 'target_true-depth_learned-depth.png'), panel)
     report = [
         '# tcsfm overfit: one rendered pair', '',
-        f'Randomly initialised networks, {settings.steps} Adam steps of the full `paper` loss '
-        '(forward + inverse, 4-pass feedback-coupled egomotion) on one pair of the analytic '
-        'street scene with exact depth and motion.', '',
+        f'{start[0].upper() + start[1:]}, {settings.steps} Adam steps of the full `paper` '
+        'loss (forward + inverse, 4-pass feedback-coupled egomotion) on one '
+        f'{args.pair} pair of the analytic street scene with exact depth and motion '
+        f'(log target_T_source = {list(settings.motion)}, [t m, r rad]).', '',
         '| | step 0 | last step |', '|---|---|---|',
         f'| photometric term | {first.photometric:.4f} | {last.photometric:.4f} |',
         f'| rotation error (rad) | {first.rotation_error_rad:.4f} | '
@@ -149,14 +163,21 @@ def build_parser():
     demo.add_argument('--no-video', action='store_true', help='do not write depth.mp4')
     demo.set_defaults(handler=_demo)
     overfit = commands.add_parser(
-        'overfit', help='overfit freshly initialised networks to one rendered pair with the '
-        'full loss and write a report')
+        'overfit', help='overfit freshly initialised (or --init-model) networks to one '
+        'rendered pair with the full loss and write a report')
     overfit.add_argument('--out', default='out/overfit',
                          help='output folder (default: out/overfit)')
     overfit.add_argument('--steps', type=int, default=200,
                          help='optimiser steps (default 200)')
     overfit.add_argument('--seed', type=int, default=0,
                          help='scene and weight seed (default 0)')
+    overfit.add_argument('--pair', choices=('default', 'causal'), default='default',
+                         help='default: the source 1 m ahead of the target; causal: 1 m behind, '
+                         "as the tracker's previous frame when driving forward")
+    overfit.add_argument('--init-model', metavar='PATH',
+                         help='start both networks from this checkpoint of ours (same '
+                         'architecture as the overfit: 64x192, encoder width 16, e.g. the '
+                         'shipped model) instead of random weights')
     overfit.set_defaults(handler=_overfit)
     for module in (synth, convert, train, export, replay, play, eval_command, experiment, bench):
         module.add_parser(commands)

@@ -1,20 +1,22 @@
 """Overfit both networks to one rendered pair with the full self-supervised objective.
 
 The smallest end-to-end exercise of the method: exact depth and motion are known, the
-networks start from random weights, and every step runs the complete loss (both directions,
-the feedback-coupled egomotion with gradients through all passes). It checks that the pieces
-fit together and learn; it is not a way to train a usable model.
+networks start from random weights (or from a checkpoint's, ``initial_model``: the paper
+starts from a pre-trained checkpoint too), and every step runs the complete loss (both
+directions, the feedback-coupled egomotion with gradients through all passes). It checks that
+the pieces fit together and learn; it is not a way to train a usable model.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 import time
-from typing import List
+from typing import List, Optional
 
 import torch
 from torch import nn
 
-from tcsfm_ros.core.checkpoint import build_networks
+from tcsfm_ros.core.checkpoint import build_networks, load_checkpoint
 from tcsfm_ros.core.config import Config, EgomotionConfig, LossConfig, ModelConfig
 from tcsfm_ros.core.coupling import combine_forward_inverse
 from tcsfm_ros.core.geometry import se3
@@ -39,6 +41,9 @@ class OverfitSettings:
     # model's depth range), so that only the egomotion network learns: a diagnostic that
     # separates the egomotion side (network, coupling, loss) from depth learning.
     exact_depth: bool = False
+    # A checkpoint of ours whose weights start both networks (its model section must equal
+    # config.model); None: random weights (seeded). The pair is rendered either way.
+    initial_model: Optional[str] = None
     config: Config = field(default_factory=lambda: Config(
         model=ModelConfig(image_height=64, image_width=192, encoder_width=16,
                           egomotion_channels=(16, 16, 32, 32, 64, 64, 64)),
@@ -123,6 +128,25 @@ class ExactDisparity(nn.Module):
         return self.sigma
 
 
+# The causal pair of a tracker driving forward: the source (earlier view) 1 m behind the
+# target, log(target_T_source) with t_z < 0 (camera z forward), yaw 0.03 rad, a little sideways.
+CAUSAL_MOTION = (-0.05, 0.0, -1.0, 0.0, -0.03, 0.0)
+
+
+def _initial_networks(settings: OverfitSettings):
+    """Return ``(depth, egomotion)``: random (after the caller's seed) or a checkpoint's."""
+    model = settings.config.model
+    if settings.initial_model is None:
+        return build_networks(model)
+    checkpoint = load_checkpoint(settings.initial_model)
+    if checkpoint.config.model != model:
+        differing = [f.name for f in dataclasses.fields(model)
+                     if getattr(model, f.name) != getattr(checkpoint.config.model, f.name)]
+        raise ValueError(f'{settings.initial_model}: its model differs from the overfit '
+                         f'settings in {", ".join(differing)}')
+    return checkpoint.networks('cpu')
+
+
 def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
                  progress=None) -> OverfitResult:
     """Render a pair, then run ``settings.steps`` Adam steps of the full objective.
@@ -138,7 +162,7 @@ def overfit_pair(settings: OverfitSettings = OverfitSettings(), device='cpu',
     source, source_depth = scene.render(intrinsics, se3.exp(true_xi))
     target, source = target[None].to(device), source[None].to(device)
     k = intrinsics.batch_matrix(1, device=device)
-    depth_network, egomotion_network = build_networks(model)
+    depth_network, egomotion_network = _initial_networks(settings)
     if settings.exact_depth:
         depth_network = ExactDisparity(torch.stack([target_depth, source_depth]), model)
     depth_network.to(device).train()

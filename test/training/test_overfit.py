@@ -1,4 +1,4 @@
-"""The full objective learns: an overfit of fresh networks to one rendered pair."""
+"""The full objective learns: an overfit to one rendered pair, from fresh or trained weights."""
 
 import dataclasses
 
@@ -6,12 +6,15 @@ import pytest
 import torch
 
 from tcsfm_ros.core import losses
+from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
+from tcsfm_ros.core.config import Config
 from tcsfm_ros.core.coupling import source_T_target_from_vector
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.warp import inverse_warp, WarpConvention
 from tcsfm_ros.data.street import StreetScene
-from tcsfm_ros.training.overfit import (ExactDisparity, KITTI_00, overfit_pair, OverfitSettings,
-                                        pose_errors)
+from tcsfm_ros.shipped_model import find_shipped_model
+from tcsfm_ros.training.overfit import (CAUSAL_MOTION, ExactDisparity, KITTI_00, overfit_pair,
+                                        OverfitSettings, pose_errors)
 
 
 @pytest.fixture(scope='module')
@@ -106,8 +109,8 @@ def test_with_the_exact_depth_the_egomotion_network_learns_the_motion(seed):
     base = OverfitSettings()
     config = dataclasses.replace(base.config, loss=dataclasses.replace(base.config.loss,
                                                                        automask=False))
-    result = overfit_pair(OverfitSettings(seed=seed, motion=(-0.05, 0.0, -1.0, 0.0, -0.03, 0.0),
-                                          exact_depth=True, config=config))
+    result = overfit_pair(OverfitSettings(seed=seed, motion=CAUSAL_MOTION, exact_depth=True,
+                                          config=config))
     first, last = result.history[0], result.history[-1]
     assert last.photometric <= 0.3 * first.photometric
     assert last.rotation_error_rad <= 0.1 * first.rotation_error_rad
@@ -116,6 +119,35 @@ def test_with_the_exact_depth_the_egomotion_network_learns_the_motion(seed):
     model = config.model
     assert torch.allclose(result.final_depth,
                           result.true_depth.clamp(model.min_depth, model.max_depth), rtol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_from_the_shipped_weights_the_full_loss_halves_the_pose_error(seed):
+    # The issue's overfit with the paper's initialisation (a pre-trained checkpoint, DESIGN.md
+    # section 1): both networks start from the shipped model, trained on the synthetic town,
+    # never on this analytic street; 200 steps of the paper objective, automask included, no
+    # ground truth. Measured on seeds 0-2: photometric -89..-92 %, rotation 0.021-0.022 ->
+    # 0.0012-0.0014 rad, translation direction 0.036-0.041 -> 0.005-0.008. From random weights
+    # it does not (test_pose_error_halves).
+    shipped = find_shipped_model()
+    assert shipped is not None, 'models/tcsfm_synthetic.pt is missing'
+    result = overfit_pair(OverfitSettings(seed=seed, motion=CAUSAL_MOTION,
+                                          initial_model=str(shipped)))
+    first, last = result.history[0], result.history[-1]
+    assert last.photometric <= 0.7 * first.photometric
+    assert last.rotation_error_rad <= 0.5 * first.rotation_error_rad
+    assert last.translation_error_rel <= 0.5 * first.translation_error_rel
+    assert first.rotation_error_rad > 0.01, 'the start was already right: nothing was tested'
+
+
+def test_an_initial_model_of_another_architecture_is_refused(tmp_path):
+    settings = OverfitSettings()
+    other = dataclasses.replace(settings.config.model, encoder_width=8)
+    path = tmp_path / 'other.pt'
+    save_checkpoint(path, Config(model=other), *build_networks(other))
+    with pytest.raises(ValueError, match=r'other\.pt: its model differs .* in encoder_width'):
+        overfit_pair(dataclasses.replace(settings, initial_model=str(path), steps=0))
 
 
 def test_exact_disparity_refuses_other_images():
