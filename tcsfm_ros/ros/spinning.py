@@ -15,7 +15,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
 class Spinner:
-    """Spin ``nodes`` in one daemon thread until :meth:`stop` (a context manager too).
+    """Spin ``nodes`` in one daemon thread from :meth:`start` until :meth:`stop`.
 
     Args:
         context: the initialised rclpy context the nodes belong to.
@@ -61,9 +61,3 @@ class Spinner:
         ended = not self._thread.is_alive()
         self.executor.shutdown()
         return ended
-
-    def __enter__(self) -> 'Spinner':
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
