@@ -58,15 +58,13 @@ def _overfit(args) -> int:
     import cv2
     import numpy as np
 
+    from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.training.overfit import CAUSAL_MOTION, overfit_pair, OverfitSettings
 
     out = Path(args.out)
     settings = OverfitSettings(steps=args.steps, seed=args.seed, initial_model=args.init_model)
     if args.pair == 'causal':
         settings = dataclasses.replace(settings, motion=CAUSAL_MOTION)
-    if args.init_model is not None and not Path(args.init_model).is_file():
-        print(f'tcsfm overfit: --init-model {args.init_model}: no such file', file=sys.stderr)
-        return 2
     start = (f'both networks initialised from {args.init_model}' if args.init_model else
              'randomly initialised networks')
 
@@ -79,8 +77,8 @@ def _overfit(args) -> int:
 
     try:
         result = overfit_pair(settings, progress=progress)
-    except ValueError as error:  # an --init-model of another architecture
-        print(f'tcsfm overfit: {error}', file=sys.stderr)
+    except (CheckpointError, ValueError) as error:  # --init-model unreadable, or another model
+        print(f'tcsfm overfit: --init-model: {error}', file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     first, last = result.history[0], result.history[-1]

@@ -93,7 +93,7 @@ def play_and_record(bag, play_topics: Sequence[str], record_topics: Dict[str, st
     last_arrival = [time.monotonic()]
     diagnostics: List = []  # (monotonic time, {key: value})
     recorder = rclpy.create_node('tcsfm_recorder', context=context)
-    spinner = Spinner(context)
+    spinner = Spinner(context, [recorder])
     try:
         for topic, msgtype in record_topics.items():
             def keep(data, topic=topic, msgtype=msgtype):
@@ -111,7 +111,6 @@ def play_and_record(bag, play_topics: Sequence[str], record_topics: Dict[str, st
                         diagnostics.append((time.monotonic(),
                                             {kv.key: kv.value for kv in status.values}))
         recorder.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-        spinner.add_node(recorder)
         spinner.start()
 
         deadline = time.monotonic() + discovery_timeout_s

@@ -19,7 +19,7 @@ class Spinner:
 
     Args:
         context: the initialised rclpy context the nodes belong to.
-        nodes: nodes whose callbacks this thread runs (more with :meth:`add_node`).
+        nodes: nodes whose callbacks this thread runs.
         period_s: how long one wait for work lasts, so :meth:`stop` takes at most about this
             long plus the callback running at that moment.
 
@@ -33,10 +33,6 @@ class Spinner:
             self.executor.add_node(node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='tcsfm-spinner', daemon=True)
-
-    def add_node(self, node) -> None:
-        """Run ``node``'s callbacks too."""
-        self.executor.add_node(node)
 
     def start(self) -> 'Spinner':
         """Start spinning; return self."""

@@ -48,7 +48,12 @@ def test_overfit_from_the_shipped_model_on_the_causal_pair(tmp_path, capsys):
 def test_overfit_refuses_a_missing_or_mismatched_initial_model(tmp_path, capsys):
     missing = tmp_path / 'missing.pt'
     assert main(['overfit', '--out', str(tmp_path / 'a'), '--init-model', str(missing)]) == 2
-    assert 'missing.pt: no such file' in capsys.readouterr().err
+    assert 'missing.pt: checkpoint file does not exist' in capsys.readouterr().err
+    assert not (tmp_path / 'a').exists()
+    empty = tmp_path / 'empty.pt'
+    empty.write_bytes(b'')
+    assert main(['overfit', '--out', str(tmp_path / 'a'), '--init-model', str(empty)]) == 2
+    assert 'empty.pt: checkpoint file is empty' in capsys.readouterr().err
     assert not (tmp_path / 'a').exists()
     other = ModelConfig(image_height=32, image_width=96, encoder_width=16,
                         egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
