@@ -29,6 +29,9 @@ import time
 
 MODE_PATTERN = re.compile(r'^(\d+)/(\d+)(\+pft)?$', re.IGNORECASE)
 CV_LABEL = 'constant velocity (oracle start)'
+#: Horizontal bands of image rows the LiDAR depth error is broken down into (the report's
+#: "where the error is" table).
+LIDAR_ROW_BANDS = 6
 
 
 class EvalError(RuntimeError):
@@ -286,7 +289,8 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
 
 def evaluate_lidar(drive, models, modes, args, say):
     """Track the LiDAR frames as one sequence in every mode and score the depth (Garg crop)."""
-    from tcsfm_ros.evaluation.runner import constant_depth_floor, evaluate_depth_maps
+    from tcsfm_ros.evaluation.runner import (constant_depth_floor, depth_maps_by_row_band,
+                                             evaluate_depth_maps)
     gts = [drive.depth(i) for i in range(len(drive))]
     if any(g is None for g in gts):
         raise EvalError(f'{drive}: a frame has no LiDAR depth PNG')
@@ -309,18 +313,23 @@ def evaluate_lidar(drive, models, modes, args, say):
             # Also scored like the data README's floor (no crop, 80 m), to compare like for like.
             whole = evaluate_depth_maps(gts[:count], tracked.depth[:count], crop=None,
                                         max_depth=80.0)
+            by_row = depth_maps_by_row_band(gts[:count], tracked.depth[:count],
+                                            bands=LIDAR_ROW_BANDS, max_depth=80.0)
             sets[key]['rows'][label] = {'depth': {a: m.as_dict() for a, m in result.items()},
                                         'depth_no_crop_80m': {a: m.as_dict()
                                                               for a, m in whole.items()},
+                                        'depth_no_crop_80m_by_row': by_row.as_dict(),
                                         'runs': _run_record(tracked.head(count))}
     for entry in sets.values():
         entry['depth_floor'] = constant_depth_floor(gts[:entry['frames']], crop='garg',
                                                     max_depth=args.max_depth).as_dict()
     # The data README's sanity figure: no crop, 80 m cap, all frames.
     reference = constant_depth_floor(gts, crop=None, max_depth=80.0)
+    reference_by_row = depth_maps_by_row_band(gts, None, bands=LIDAR_ROW_BANDS, max_depth=80.0)
     return {'drive': str(drive.drive_dir), 'frames': full,
             'image_size': [drive.intrinsics.height, drive.intrinsics.width],
-            'floor_no_crop_80m': reference.as_dict(), **sets}
+            'floor_no_crop_80m': reference.as_dict(),
+            'floor_no_crop_80m_by_row': reference_by_row.as_dict(), **sets}
 
 
 # --- the report --------------------------------------------------------------------------------
@@ -413,6 +422,25 @@ def _lidar_table(entry):
     lines.append(f'| constant depth (floor) | median-scaled | {_fmt(m["abs_rel"], 3)} | '
                  f'{_fmt(m["sq_rel"], 3)} | {_fmt(m["rmse"], 3)} | {_fmt(m["rmse_log"], 3)} '
                  f'| {_fmt(m["a1"], 3)} | {_fmt(m["a2"], 3)} | {_fmt(m["a3"], 3)} |')
+    return lines
+
+
+def _row_band_table(rows, floor):
+    """Where the error is: the no-crop figures of every method in horizontal image bands."""
+    lines = ['Where the error is (same scoring, every LiDAR point of a band of image rows '
+             'pooled; mean log(pred/gt) > 0: too far, < 0: too near, after the median '
+             'scaling of each image):', '',
+             '| rows (top to bottom) | LiDAR points | floor Abs Rel | '
+             + ' | '.join(f'{label} Abs Rel / mean log(pred/gt)' for label in rows) + ' |',
+             '|---|---|---|' + '---|' * len(rows)]
+    edges = floor['row_edges']
+    for k, count in enumerate(floor['pixels']):
+        cells = [f'{100 * edges[k]:.0f}–{100 * edges[k + 1]:.0f} %', str(count),
+                 _fmt(floor['abs_rel'][k], 3)]
+        for row in rows.values():
+            band = row['depth_no_crop_80m_by_row']
+            cells.append(f'{_fmt(band["abs_rel"][k], 3)} / {_fmt(band["mean_log_ratio"][k], 2)}')
+        lines.append('| ' + ' | '.join(cells) + ' |')
     return lines
 
 
@@ -549,7 +577,7 @@ def write_report(result, out: Path):
                 median = row['depth_no_crop_80m']['median']
                 lines.append(f'| {label} | {median["abs_rel"]:.3f} | {median["a1"]:.3f} | '
                              f'{"yes" if median["abs_rel"] < floor["abs_rel"] else "no"} |')
-            lines += ['']
+            lines += [''] + _row_band_table(rows, data['floor_no_crop_80m_by_row']) + ['']
     lines += ['## Timing', '', f'ms per frame on `{settings["device"]}` with '
               f'{settings["threads"]} torch thread(s) ({settings["machine"]}); mean over the '
               'frames of every run of the mode.' + _load_text(settings.get('load_average')),

@@ -176,6 +176,82 @@ def evaluate_depth_dataset(pairs: Iterable[Tuple[np.ndarray, np.ndarray]],
                            per_image, np.asarray(ratios))
 
 
+@dataclass(frozen=True)
+class RowBandErrors:
+    """Where in the image the depth error is: pooled over the valid pixels of each row band.
+
+    Band ``k`` of ``n`` covers the image rows ``[k H / n, (k + 1) H / n)`` (top to bottom).
+    Every image is scaled exactly as :func:`evaluate_depth` scales it (the whole image's median
+    ratio), then every valid pixel of every image in a band counts once.
+
+    Attributes:
+        row_edges: ``[n + 1]`` band edges as fractions of the image height.
+        pixels: ``[n]`` valid pixels per band (all images).
+        abs_rel: ``[n]`` mean ``|gt - pred| / gt`` of the band's pixels (NaN where none).
+        mean_log_ratio: ``[n]`` mean ``log(pred / gt)``: > 0 where the prediction is too far,
+            < 0 too near (NaN where none).
+    """
+
+    row_edges: np.ndarray
+    pixels: np.ndarray
+    abs_rel: np.ndarray
+    mean_log_ratio: np.ndarray
+
+    def as_dict(self) -> Dict[str, list]:
+        """Return the figures as plain lists (NaN as None)."""
+        def plain(values):
+            return [None if not np.isfinite(v) else float(v) for v in values]
+        return {'row_edges': [float(v) for v in self.row_edges],
+                'pixels': [int(v) for v in self.pixels], 'abs_rel': plain(self.abs_rel),
+                'mean_log_ratio': plain(self.mean_log_ratio)}
+
+
+def depth_error_by_row_band(pairs: Iterable[Tuple[np.ndarray, np.ndarray]], bands: int = 6,
+                            min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH,
+                            crop: Optional[str] = None,
+                            median_scaling: bool = True) -> RowBandErrors:
+    """Split the depth error of ``(gt_depth, pred_depth)`` pairs into horizontal row bands.
+
+    Args:
+        pairs: ``(H, W)`` GT depth (m, 0 = none) and prediction (m) at the GT's size; images
+            may differ in size (bands are fractions of each image's height).
+        bands: number of bands, >= 1.
+        min_depth, max_depth, crop, median_scaling: as for :func:`evaluate_depth`.
+
+    Returns:
+        :class:`RowBandErrors`.
+    """
+    if not (isinstance(bands, int) and bands >= 1):
+        raise ValueError(f'bands must be an integer >= 1, got {bands!r}')
+    pixels = np.zeros(bands, dtype=np.int64)
+    abs_rel_sum = np.zeros(bands)
+    log_sum = np.zeros(bands)
+    images = 0
+    for gt_depth, pred_depth in pairs:
+        gt_depth = np.asarray(gt_depth, dtype=np.float64)
+        pred_depth = np.asarray(pred_depth, dtype=np.float64)
+        if gt_depth.shape != pred_depth.shape:
+            raise ValueError(f'prediction {pred_depth.shape} must match GT {gt_depth.shape}; '
+                             'resize it first')
+        mask = valid_mask(gt_depth, min_depth, max_depth, crop)
+        if not mask.any():
+            raise ValueError('no valid GT pixels in this image')
+        gt = gt_depth[mask]
+        pred, _ = scale_and_clip(gt, pred_depth[mask], min_depth, max_depth, median_scaling)
+        rows = np.nonzero(mask)[0]
+        band = np.minimum(rows * bands // gt_depth.shape[0], bands - 1)
+        pixels += np.bincount(band, minlength=bands)
+        abs_rel_sum += np.bincount(band, np.abs(gt - pred) / gt, minlength=bands)
+        log_sum += np.bincount(band, np.log(pred / gt), minlength=bands)
+        images += 1
+    if images == 0:
+        raise ValueError('no images to evaluate')
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return RowBandErrors(np.linspace(0.0, 1.0, bands + 1), pixels,
+                             np.where(pixels > 0, abs_rel_sum / pixels, np.nan),
+                             np.where(pixels > 0, log_sum / pixels, np.nan))
+
+
 def post_process_disparity(disp, disp_of_flipped) -> np.ndarray:
     """Blend a disparity with the prediction for the mirrored image (monodepth's flip trick).
 

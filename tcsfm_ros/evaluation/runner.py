@@ -32,8 +32,8 @@ from tcsfm_ros.core.config import Config
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.evaluation import ate_rpe, kitti_odometry
-from tcsfm_ros.evaluation.depth import (evaluate_depth_dataset, MAX_DEPTH, METRIC_NAMES,
-                                        MIN_DEPTH)
+from tcsfm_ros.evaluation.depth import (depth_error_by_row_band, evaluate_depth_dataset,
+                                        MAX_DEPTH, METRIC_NAMES, MIN_DEPTH, RowBandErrors)
 from tcsfm_ros.evaluation.kitti_odometry import segment_lengths, SegmentErrors
 from tcsfm_ros.evaluation.trajectory import as_poses, path_distances, relative_to_first
 
@@ -541,3 +541,28 @@ def constant_depth_floor(gt_depths: Iterable[np.ndarray], crop: Optional[str] = 
     gts = [np.asarray(g, dtype=np.float64) for g in gt_depths]
     return evaluate_depth_maps(gts, [np.ones_like(g, dtype=np.float32) for g in gts], crop,
                                min_depth, max_depth, alignments=('median',))['median']
+
+
+def depth_maps_by_row_band(gt_depths: Iterable[np.ndarray],
+                           pred_depths: Optional[Iterable[np.ndarray]] = None, bands: int = 6,
+                           crop: Optional[str] = None, max_depth: float = MAX_DEPTH,
+                           median_scaling: bool = True) -> RowBandErrors:
+    """Return where the depth error is (:func:`depth_error_by_row_band`) for depth maps.
+
+    Args:
+        gt_depths: ``[H,W]`` GT depth maps (m, 0 = no measurement).
+        pred_depths: matching predictions (m) at any resolution, resized to the GT's size with
+            :func:`resize_depth` as :func:`evaluate_depth_maps` does; None: the constant-depth
+            floor (one depth per image, so median scaling makes it the image's median GT).
+        bands: horizontal bands, top to bottom.
+        crop: ``'garg'`` or None.
+        max_depth: the cap (m).
+        median_scaling: per-image median scaling (as the ``median`` alignment).
+    """
+    gts = [np.asarray(g, dtype=np.float64) for g in gt_depths]
+    preds = [np.ones_like(g) for g in gts] if pred_depths is None else list(pred_depths)
+    if len(preds) != len(gts):
+        raise ValueError(f'{len(gts)} GT depth maps but {len(preds)} predictions')
+    preds = [resize_depth(p, *g.shape) for g, p in zip(gts, preds)]
+    return depth_error_by_row_band(zip(gts, preds), bands=bands, max_depth=max_depth,
+                                   crop=crop, median_scaling=median_scaling)

@@ -122,3 +122,45 @@ def test_kitti_lidar_perfect_prediction(lidar_depths):
             for name in ('a1', 'a2', 'a3'):
                 assert result.metrics[name] == 1.0
             np.testing.assert_allclose(result.ratios, 1 / factor)
+
+
+def test_depth_error_by_row_band_known_answer():
+    # 4 rows: GT 10 m everywhere; the prediction 20 m in the top half, exact below, and row 1
+    # has no GT. Without scaling: Abs Rel 1 and log 2 up top, 0 below.
+    gt = np.full((4, 3), 10.0)
+    gt[1] = 0.0
+    pred = np.full((4, 3), 10.0)
+    pred[:2] = 20.0
+    bands = depth.depth_error_by_row_band([(gt, pred)], bands=2, median_scaling=False)
+    assert bands.pixels.tolist() == [3, 6]
+    assert bands.abs_rel == pytest.approx([1.0, 0.0])
+    assert bands.mean_log_ratio == pytest.approx([math.log(2.0), 0.0])
+    assert bands.row_edges.tolist() == [0.0, 0.5, 1.0]
+    # Median scaling as evaluate_depth does it: the median of the prediction over the 9 valid
+    # pixels is 10 m, so nothing changes; with a 4-band split row 1 is empty (NaN, None).
+    bands = depth.depth_error_by_row_band([(gt, pred)], bands=4)
+    assert bands.pixels.tolist() == [3, 0, 3, 3]
+    assert math.isnan(bands.abs_rel[1]) and bands.as_dict()['abs_rel'][1] is None
+    assert bands.abs_rel[[0, 2, 3]] == pytest.approx([1.0, 0.0, 0.0])
+    # A prediction 3x too far everywhere is only wrong in scale: median scaling removes it.
+    bands = depth.depth_error_by_row_band([(gt, 3.0 * gt + (gt == 0))], bands=2)
+    assert bands.abs_rel == pytest.approx([0.0, 0.0], abs=1e-12)
+    # Pixels of every image count once: a second image with the error in the bottom half.
+    flipped = pred[::-1].copy()
+    gt_full = np.full((4, 3), 10.0)
+    bands = depth.depth_error_by_row_band([(gt, pred), (gt_full, flipped)], bands=2,
+                                          median_scaling=False)
+    assert bands.pixels.tolist() == [3 + 6, 6 + 6]
+    assert bands.abs_rel == pytest.approx([3 / 9, 6 / 12])
+
+
+def test_depth_error_by_row_band_refuses_bad_input():
+    gt = np.full((4, 3), 10.0)
+    with pytest.raises(ValueError, match='bands must be an integer >= 1'):
+        depth.depth_error_by_row_band([(gt, gt)], bands=0)
+    with pytest.raises(ValueError, match='must match GT'):
+        depth.depth_error_by_row_band([(gt, gt[:2])])
+    with pytest.raises(ValueError, match='no valid GT pixels'):
+        depth.depth_error_by_row_band([(np.zeros((4, 3)), gt)])
+    with pytest.raises(ValueError, match='no images'):
+        depth.depth_error_by_row_band([])

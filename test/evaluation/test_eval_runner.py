@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 import sys
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -17,10 +18,10 @@ from tcsfm_ros.data.kitti import KittiRawDrive
 from tcsfm_ros.data.synthetic import read_poses, SyntheticConfig, SyntheticSequence
 from tcsfm_ros.evaluation import baselines, kitti_odometry
 from tcsfm_ros.evaluation.heldout import load_heldout
-from tcsfm_ros.evaluation.runner import (constant_depth_floor, evaluate_depth_maps,
-                                         evaluate_odometry, frame_yaws, pool_odometry,
-                                         resize_depth, segment_lengths, track_sequence,
-                                         yaw_rate_gain)
+from tcsfm_ros.evaluation.runner import (constant_depth_floor, depth_maps_by_row_band,
+                                         evaluate_depth_maps, evaluate_odometry, frame_yaws,
+                                         pool_odometry, resize_depth, segment_lengths,
+                                         track_sequence, yaw_rate_gain)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
 from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
@@ -210,6 +211,15 @@ def test_depth_known_answers():
     assert resize_depth(np.full((4, 6), 20.0), 8, 12) == pytest.approx(np.full((8, 12), 20.0))
     small = evaluate_depth_maps([gt], [np.full((4, 6), 20.0, np.float32)])
     assert small['none'].metrics['abs_rel'] == pytest.approx(1.0)
+    # By row band: resized the same way; None scores the constant-depth floor.
+    bands = depth_maps_by_row_band([gt], [np.full((4, 6), 20.0, np.float32)], bands=4,
+                                   median_scaling=False)
+    assert bands.pixels.tolist() == [0, 24, 24, 24]
+    assert bands.abs_rel[1:] == pytest.approx([1.0, 1.0, 1.0])
+    floor = depth_maps_by_row_band([gt], None, bands=2)
+    assert floor.abs_rel == pytest.approx([0.0, 0.0])
+    with pytest.raises(ValueError, match='1 GT depth maps but 2 predictions'):
+        depth_maps_by_row_band([gt], [gt, gt])
 
 
 def test_constant_depth_floor_on_the_shared_lidar_frames():
@@ -378,6 +388,18 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert whole['abs_rel'] != lidar['full']['rows']['1/1']['depth']['median']['abs_rel']
     verdict = 'yes' if whole['abs_rel'] < lidar['floor_no_crop_80m']['abs_rel'] else 'no'
     assert f"| 1/1 | {whole['abs_rel']:.3f} | {whole['a1']:.3f} | {verdict} |" in report
+    # Where that error is: every scored LiDAR point falls in one band of rows; the top sixth
+    # of these frames has none (the LiDAR's vertical field of view ends lower).
+    gts = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) / 256.0 for p in sorted(
+        (data / 'kitti_raw_depth' / 'proj_depth' / 'groundtruth' / 'image_02').glob('*.png'))]
+    points = sum(int(((g > 1e-3) & (g < 80.0)).sum()) for g in gts)
+    floor_bands = lidar['floor_no_crop_80m_by_row']
+    assert sum(floor_bands['pixels']) == points and floor_bands['pixels'][0] == 0
+    bands = lidar['full']['rows']['1/1']['depth_no_crop_80m_by_row']
+    assert bands['pixels'] == floor_bands['pixels'] and bands['abs_rel'][0] is None
+    assert '| 0–17 % | 0 | – | – / – | – / – |' in report
+    second = f"| 17–33 % | {floor_bands['pixels'][1]} | {floor_bands['abs_rel'][1]:.3f} | "
+    assert second in report
     assert set(lidar['subset']['rows']) == {'1/1', '4/4', '4/4+PFT'}
     assert result['timing']['4/4+PFT']['pft'] > 0
     assert result['settings']['load_average']['end'] >= 0
