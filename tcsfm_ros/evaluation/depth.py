@@ -104,6 +104,19 @@ def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
         ``(metrics, ratio)``: the :data:`METRIC_NAMES` metrics and the scale applied (1 when
         ``median_scaling`` is off).
     """
+    _, gt, pred, ratio = scored_pixels(gt_depth, pred_depth, min_depth, max_depth, crop,
+                                       median_scaling)
+    return compute_depth_errors(gt, pred), ratio
+
+
+def scored_pixels(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
+                  max_depth: float = MAX_DEPTH, crop: Optional[str] = 'garg',
+                  median_scaling: bool = True):
+    """Return ``(mask, gt, pred, ratio)``: the pixels :func:`evaluate_depth` scores.
+
+    ``mask`` is the ``(H, W)`` valid mask, ``gt`` and ``pred`` the valid pixels (1-D, m; the
+    prediction median-scaled if asked and clipped) and ``ratio`` the scale applied.
+    """
     gt_depth = np.asarray(gt_depth, dtype=np.float64)
     pred_depth = np.asarray(pred_depth, dtype=np.float64)
     if gt_depth.shape != pred_depth.shape:
@@ -111,11 +124,10 @@ def evaluate_depth(gt_depth, pred_depth, min_depth: float = MIN_DEPTH,
                          'resize it first')
     mask = valid_mask(gt_depth, min_depth, max_depth, crop)
     gt = gt_depth[mask]
-    pred = pred_depth[mask]
     if gt.size == 0:
         raise ValueError('no valid GT pixels in this image')
-    pred, ratio = scale_and_clip(gt, pred, min_depth, max_depth, median_scaling)
-    return compute_depth_errors(gt, pred), ratio
+    pred, ratio = scale_and_clip(gt, pred_depth[mask], min_depth, max_depth, median_scaling)
+    return mask, gt, pred, ratio
 
 
 def scale_and_clip(gt: np.ndarray, pred: np.ndarray, min_depth: float, max_depth: float,
@@ -228,18 +240,10 @@ def depth_error_by_row_band(pairs: Iterable[Tuple[np.ndarray, np.ndarray]], band
     log_sum = np.zeros(bands)
     images = 0
     for gt_depth, pred_depth in pairs:
-        gt_depth = np.asarray(gt_depth, dtype=np.float64)
-        pred_depth = np.asarray(pred_depth, dtype=np.float64)
-        if gt_depth.shape != pred_depth.shape:
-            raise ValueError(f'prediction {pred_depth.shape} must match GT {gt_depth.shape}; '
-                             'resize it first')
-        mask = valid_mask(gt_depth, min_depth, max_depth, crop)
-        if not mask.any():
-            raise ValueError('no valid GT pixels in this image')
-        gt = gt_depth[mask]
-        pred, _ = scale_and_clip(gt, pred_depth[mask], min_depth, max_depth, median_scaling)
+        mask, gt, pred, _ = scored_pixels(gt_depth, pred_depth, min_depth, max_depth, crop,
+                                          median_scaling)
         rows = np.nonzero(mask)[0]
-        band = np.minimum(rows * bands // gt_depth.shape[0], bands - 1)
+        band = np.minimum(rows * bands // mask.shape[0], bands - 1)
         pixels += np.bincount(band, minlength=bands)
         abs_rel_sum += np.bincount(band, np.abs(gt - pred) / gt, minlength=bands)
         log_sum += np.bincount(band, np.log(pred / gt), minlength=bands)
