@@ -24,6 +24,8 @@ from tcsfm_ros.data.synthetic.kitti import write_kitti_odometry
 PathLike = Union[str, Path]
 DEFAULT_FILE = Path(__file__).resolve().parents[2] / 'config' / 'heldout_synthetic.yaml'
 _KEYS = ('seeds', 'frames', 'width', 'height', 'moving_objects')
+#: SyntheticConfig fields added after the held-out set was frozen, with their defaults.
+_ADDED_AFTER_FREEZE = {'tall_vehicle_share': 0.0}
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,13 @@ class HeldoutSet:
 
     def config_hash(self) -> str:
         """Return the SHA-256 (hex) of the resolved world config of every route."""
-        resolved = {'seeds': list(self.seeds),
-                    'world': dataclasses.asdict(self.synthetic_config())}
+        world = dataclasses.asdict(self.synthetic_config())
+        # Fields added to the world after this set was frozen are left out at their defaults
+        # (which render the same scenes as before they existed), so the frozen hash stands.
+        for name, default in _ADDED_AFTER_FREEZE.items():
+            if world.get(name) == default:
+                del world[name]
+        resolved = {'seeds': list(self.seeds), 'world': world}
         text = json.dumps(resolved, sort_keys=True, separators=(',', ':'))
         return hashlib.sha256(text.encode()).hexdigest()
 

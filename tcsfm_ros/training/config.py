@@ -210,7 +210,9 @@ class DataSettings:
             An empty ``val_sequences`` disables validation (and ``best.pt``).
         camera: KITTI odometry camera (0/1 gray, 2/3 colour).
         frames: frames per synthetic sequence.
-        moving_objects: independently moving cars per synthetic sequence (0: none).
+        moving_objects: independently moving vehicles per synthetic sequence (0: none).
+        tall_vehicle_share: chance that a synthetic moving vehicle is a van, lorry or bus
+            instead of a car (``SyntheticConfig.tall_vehicle_share``).
         max_frames: use at most the first this many frames of every sequence (0 = all).
         intrinsics_file: per-folder intrinsics file name (``folder`` source).
         window: frames per window (3: target in the middle, as the paper).
@@ -226,6 +228,7 @@ class DataSettings:
     camera: int = 2
     frames: int = 200
     moving_objects: int = 0
+    tall_vehicle_share: float = 0.0
     max_frames: int = 0
     intrinsics_file: str = 'intrinsics.yaml'
     window: int = 3
@@ -264,6 +267,9 @@ class DataSettings:
                  'must be an integer >= 3', self.frames)
         _require(_is_int(self.moving_objects) and self.moving_objects >= 0,
                  f'{s}.moving_objects', 'must be an integer >= 0', self.moving_objects)
+        _require(_is_number(self.tall_vehicle_share) and 0 <= self.tall_vehicle_share <= 1,
+                 f'{s}.tall_vehicle_share', 'must be a number in [0, 1]',
+                 self.tall_vehicle_share)
         _require(_is_int(self.max_frames) and self.max_frames >= 0, f'{s}.max_frames',
                  'must be an integer >= 0', self.max_frames)
         _require(isinstance(self.intrinsics_file, str) and self.intrinsics_file,

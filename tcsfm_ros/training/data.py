@@ -33,11 +33,12 @@ class SyntheticSource(FrameSource):
     has_depth = True
 
     def __init__(self, seed: int, frames: int, width: int, height: int,
-                 moving_objects: int = 0):
+                 moving_objects: int = 0, tall_vehicle_share: float = 0.0):
         from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
         self.seed = int(seed)
         self.sequence = SyntheticSequence(self.seed, SyntheticConfig(
-            frames=frames, width=width, height=height, moving_objects=moving_objects))
+            frames=frames, width=width, height=height, moving_objects=moving_objects,
+            tall_vehicle_share=tall_vehicle_share))
         self._cache: Dict[int, Frame] = {}
 
     def __len__(self) -> int:
@@ -82,7 +83,8 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
         if data.source == 'synthetic':
             frames = data.frames if not data.max_frames else min(data.frames, data.max_frames)
             source = SyntheticSource(int(sequence), frames, model.image_width,
-                                     model.image_height, data.moving_objects)
+                                     model.image_height, data.moving_objects,
+                                     data.tall_vehicle_share)
         elif data.source == 'kitti_odometry':
             from tcsfm_ros.data.kitti import KittiOdometrySequence
             _require_root(data)

@@ -164,6 +164,23 @@ def test_moving_objects_are_masked_and_move():
     assert np.array_equal(still.depth[~frames[1].moving], frames[1].depth[~frames[1].moving])
 
 
+def test_tall_vehicles_are_drawn_only_when_asked():
+    # share 0 is the world as before the option existed: the same vehicles, the same frames.
+    cars = _sequence(4, frames=3, moving_objects=6)
+    same = _sequence(4, frames=3, moving_objects=6, tall_vehicle_share=0.0)
+    assert [m.size for m in cars.moving_objects] == [m.size for m in same.moving_objects]
+    assert np.array_equal(cars[2].image, same[2].image)
+    assert all(1.4 <= m.size[2] <= 2.2 and m.size[0] <= 5.0 for m in cars.moving_objects)
+    tall = _sequence(4, frames=3, moving_objects=6, tall_vehicle_share=1.0)
+    for vehicle in tall.moving_objects:
+        length, width, height = vehicle.size
+        assert 6.0 <= length <= 12.0 and 2.3 <= width <= 2.55 and 2.6 <= height <= 4.0
+    # They are in the picture and masked as moving, like the cars.
+    assert any(tall[i].moving.sum() > cars[i].moving.sum() for i in range(3))
+    with pytest.raises(ValueError, match='tall_vehicle_share must be in'):
+        SyntheticConfig(tall_vehicle_share=1.5)
+
+
 def test_depth_png_round_trip(tmp_path):
     depth = np.array([[0.0, 1.0 / 256, 1.234567, 80.0], [255.99, 256.0, np.inf, -1.0]],
                      dtype=np.float32)

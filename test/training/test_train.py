@@ -78,6 +78,8 @@ def test_bad_config_keys_name_the_key(tmp_path):
         TrainingConfig.from_dict({'datum': {}})
     with pytest.raises(ConfigError, match=r'train\.batch_size'):
         tiny_config(**{'train.batch_size': 0})
+    with pytest.raises(ConfigError, match=r'data\.tall_vehicle_share: must be a number in'):
+        tiny_config(**{'data.tall_vehicle_share': 1.5})
     with pytest.raises(ConfigError, match=r'bogus'):
         parse_overrides(['bogus'])
     path = tmp_path / 'bad.yaml'
@@ -87,6 +89,16 @@ def test_bad_config_keys_name_the_key(tmp_path):
     with pytest.raises(ConfigError, match=r'loss\.supervised_depth_weight'):
         train(tiny_config(**{'loss.supervised_depth_weight': 0.1}), tmp_path / 'run',
               progress=False)
+
+
+def test_the_synthetic_source_gets_the_tall_vehicle_share():
+    from tcsfm_ros.training.data import build_source
+    config = tiny_config(**{'data.source': 'synthetic', 'data.train_sequences': [3],
+                            'data.val_sequences': [], 'data.moving_objects': 4,
+                            'data.tall_vehicle_share': 1.0, 'data.frames': 3})
+    source = build_source(config.data, config.core, 3)
+    assert source.sequence.config.tall_vehicle_share == 1.0
+    assert all(vehicle.size[2] >= 2.6 for vehicle in source.sequence.moving_objects)
 
 
 def test_overrides_parse_yaml_values():

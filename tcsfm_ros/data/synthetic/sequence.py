@@ -39,6 +39,11 @@ _LATERAL = 2.0        # m/s^2, most lateral acceleration in turns
 _NEAR = 0.05          # m, nearest depth drawn
 
 
+#: (length, width, height) ranges (m) of a tall moving vehicle: vans, lorries and buses, which
+#: rise well above the horizon of a 1.65 m camera, unlike cars.
+TALL_VEHICLE_SIZE_M = ((6.0, 12.0), (2.3, 2.55), (2.6, 4.0))
+
+
 @dataclass(frozen=True)
 class SyntheticConfig:
     """What to render (sizes in px, lengths in m, times in s).
@@ -52,7 +57,10 @@ class SyntheticConfig:
         stop_interval_m: distance between stops is drawn from this range.
         stop_frames: how many frames a stop lasts (at 0 m per frame) is drawn from this range.
         first_stop_m: distance driven before the first stop is drawn from this range.
-        moving_objects: how many independently moving cars (0: none).
+        moving_objects: how many independently moving vehicles (0: none).
+        tall_vehicle_share: the chance that a moving vehicle is a van, lorry or bus
+            (:data:`TALL_VEHICLE_SIZE_M`) instead of a car; only drawn when above 0, so the
+            scenes of a config without tall vehicles are the same as before it existed.
         camera_height_m: height of the camera above the road.
         depth_cap_m: depth of the sky; nothing farther is drawn.
         town: the town's layout ranges.
@@ -68,6 +76,7 @@ class SyntheticConfig:
     stop_frames: Tuple[int, int] = (5, 20)
     first_stop_m: Tuple[float, float] = (60.0, 250.0)
     moving_objects: int = 0
+    tall_vehicle_share: float = 0.0
     camera_height_m: float = 1.65
     depth_cap_m: float = 80.0
     town: TownConfig = field(default_factory=TownConfig)
@@ -81,6 +90,9 @@ class SyntheticConfig:
             raise ValueError('frames must be >= 1 and the image at least 8 x 8 px')
         if not self.depth_cap_m > _NEAR:
             raise ValueError(f'depth_cap_m must exceed {_NEAR} m')
+        if not 0.0 <= self.tall_vehicle_share <= 1.0:
+            raise ValueError(f'tall_vehicle_share must be in [0, 1], got '
+                             f'{self.tall_vehicle_share}')
 
 
 @dataclass
@@ -255,6 +267,9 @@ class SyntheticSequence:
             material = self.materials.add(Material.draw('car', rng))
             size = (float(rng.uniform(3.8, 5.0)), float(rng.uniform(1.7, 2.0)),
                     float(rng.uniform(1.4, 2.2)))
+            share = self.config.tall_vehicle_share
+            if share > 0.0 and rng.uniform() < share:
+                size = tuple(float(rng.uniform(*bounds)) for bounds in TALL_VEHICLE_SIZE_M)
             if i % 2 == 0:  # same direction, in the lane to the right, starting ahead
                 objects.append(MovingObject(material, start + float(rng.uniform(10.0, 30.0)),
                                             float(rng.uniform(0.4, 1.2)), 1, -lane, size))
