@@ -6,7 +6,6 @@ in ``all`` queue mode with the same checkpoint, device and torch threads. The no
 the same frames (same stamps, in order) with poses within 1e-5 m and 1e-5 rad of the replay's.
 """
 
-import threading
 import time
 import uuid
 
@@ -16,7 +15,6 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from nav_msgs.msg import Odometry  # noqa: E402,I100 (after the importorskip)
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 import torch  # noqa: E402
@@ -28,6 +26,7 @@ from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa:
 from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
 from tcsfm_ros.ros.play import play  # noqa: E402
+from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
 from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
 
 HEIGHT, WIDTH, FRAMES = 64, 192, 20
@@ -81,11 +80,7 @@ def _live(bag, checkpoint, expected, timeout_s=120.0):
     listener = rclpy.create_node('listener', context=context, namespace=namespace)
     odometry = []
     listener.create_subscription(Odometry, 'odom', odometry.append, RELIABLE)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
-    executor.add_node(node)
-    executor.add_node(listener)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    spinner = Spinner(context, [node, listener]).start()
     try:
         # Wait until the listener has matched the node's publisher as well.
         deadline = time.monotonic() + 10
@@ -100,7 +95,7 @@ def _live(bag, checkpoint, expected, timeout_s=120.0):
             time.sleep(0.05)
         time.sleep(0.5)  # anything extra would arrive now
     finally:
-        executor.shutdown()
+        spinner.stop()
         node.destroy_node()
         listener.destroy_node()
         rclpy.try_shutdown(context=context)

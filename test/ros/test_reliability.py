@@ -28,7 +28,6 @@ from builtin_interfaces.msg import Time  # noqa: E402,I100 (after the importorsk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
 from rcl_interfaces.msg import Log  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image  # noqa: E402
@@ -39,6 +38,7 @@ from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
 from tcsfm_ros.core.geometry.camera import Intrinsics  # noqa: E402
 from tcsfm_ros.data.bags import BagWriter  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
+from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
 from tcsfm_ros.ros.vo_node import PROBLEM_LOG_PERIOD_S, VoNode  # noqa: E402
 
 HEIGHT, WIDTH = 32, 96
@@ -162,11 +162,7 @@ class Harness:
         self.io.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self.logger_name = self.node.get_logger().name
         self.io.create_subscription(Log, '/rosout', self._on_log, ROSOUT)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        self.spinner = Spinner(self.context, [self.node, self.io]).start()
         image_pub = self.compressed_pub if self.node.params.image_transport == 'compressed' \
             else self.image_pub
         try:
@@ -238,7 +234,7 @@ class Harness:
                       timeout_s, what)
 
     def close(self):
-        self.executor.shutdown()
+        self.spinner.stop()
         self.node.destroy_node()
         self.io.destroy_node()
         rclpy.shutdown(context=self.context)
@@ -668,10 +664,7 @@ def test_sigterm_while_a_frame_is_in_hand_shuts_down_cleanly(checkpoint):
     io.create_subscription(Odometry, 'odom', odometry.append, RELIABLE)
     image_pub = io.create_publisher(Image, 'image', RELIABLE)
     info_pub = io.create_publisher(CameraInfo, 'camera_info', RELIABLE)
-    executor = MultiThreadedExecutor(num_threads=2, context=context)
-    executor.add_node(io)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = Spinner(context, [io]).start()
     try:
         _until(lambda: image_pub.get_subscription_count() or process.poll() is not None, 60,
                'the node to subscribe')
@@ -699,7 +692,7 @@ def test_sigterm_while_a_frame_is_in_hand_shuts_down_cleanly(checkpoint):
         if process.poll() is None:
             process.kill()
             process.communicate()
-        executor.shutdown()
+        spinner.stop()
         io.destroy_node()
         rclpy.shutdown(context=context)
 

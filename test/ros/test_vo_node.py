@@ -1,6 +1,5 @@
 """vo_node over real DDS: every frame in, one Odometry out, the outputs well formed."""
 
-import threading
 import time
 import uuid
 
@@ -12,7 +11,6 @@ rclpy = pytest.importorskip('rclpy')
 from builtin_interfaces.msg import Time  # noqa: E402,I100 (after the importorskip)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
@@ -25,6 +23,7 @@ from tcsfm_ros.core.geometry import se3  # noqa: E402
 from tcsfm_ros.core.geometry.camera import Intrinsics  # noqa: E402
 from tcsfm_ros.core.tracker import Tracker  # noqa: E402
 from tcsfm_ros.data.street import StreetScene  # noqa: E402
+from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
 from tcsfm_ros.ros.vo_node import StartupError, VoNode  # noqa: E402
 
 HEIGHT, WIDTH = 64, 192
@@ -91,11 +90,7 @@ class Harness:
         self.io.create_subscription(Path, 'path', self.paths.append, RELIABLE)
         self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
         self.reset_client = self.io.create_client(Trigger, 'vo_node/reset')
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        self.spinner = Spinner(self.context, [self.node, self.io]).start()
         deadline = time.monotonic() + 10
         while self.image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -116,7 +111,7 @@ class Harness:
         time.sleep(0.3)  # anything extra would arrive now
 
     def close(self):
-        self.executor.shutdown()
+        self.spinner.stop()
         self.node.destroy_node()
         self.io.destroy_node()
         rclpy.shutdown(context=self.context)
@@ -232,11 +227,7 @@ def test_latest_mode_stays_bounded_and_counts_drops():
     io.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
     image_pub = io.create_publisher(Image, 'image', 50)
     info_pub = io.create_publisher(CameraInfo, 'camera_info', 50)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
-    executor.add_node(node)
-    executor.add_node(io)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = Spinner(context, [node, io]).start()
     try:
         deadline = time.monotonic() + 10
         while image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
@@ -288,7 +279,7 @@ def test_latest_mode_stays_bounded_and_counts_drops():
             >= int(values['received']) - 1
         assert diagnostics[-1].status[0].level != 0 or values['dropped'] == '0'
     finally:
-        executor.shutdown()
+        spinner.stop()
         node.destroy_node()
         io.destroy_node()
         rclpy.shutdown(context=context)
@@ -370,11 +361,7 @@ def test_oracle_through_the_node_reproduces_the_trajectory(parameterisation):
     io.create_subscription(Odometry, 'odom', received.append, RELIABLE)
     image_pub = io.create_publisher(Image, 'image', RELIABLE)
     info_pub = io.create_publisher(CameraInfo, 'camera_info', RELIABLE)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
-    executor.add_node(node)
-    executor.add_node(io)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = Spinner(context, [node, io]).start()
     try:
         deadline = time.monotonic() + 10
         while image_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
@@ -401,7 +388,7 @@ def test_oracle_through_the_node_reproduces_the_trajectory(parameterisation):
         assert final.x > 6.5, 'base_link must move along +x when the camera drives forward'
         # (camera-height scale on the same oracle: test/core/test_tracker.py, 1 +- 0.02)
     finally:
-        executor.shutdown()
+        spinner.stop()
         node.destroy_node()
         io.destroy_node()
         rclpy.shutdown(context=context)
