@@ -5,7 +5,6 @@ import math
 from pathlib import Path
 import sys
 
-import cv2
 import numpy as np
 import pytest
 import torch
@@ -390,8 +389,8 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     assert f"| 1/1 | {whole['abs_rel']:.3f} | {whole['a1']:.3f} | {verdict} |" in report
     # Where that error is: every scored LiDAR point falls in one band of rows; the top sixth
     # of these frames has none (the LiDAR's vertical field of view ends lower).
-    gts = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) / 256.0 for p in sorted(
-        (data / 'kitti_raw_depth' / 'proj_depth' / 'groundtruth' / 'image_02').glob('*.png'))]
+    drive = KittiRawDrive(data / 'kitti_raw_depth', camera=2, depth='png')
+    gts = [drive.depth(i) for i in range(len(drive))]
     points = sum(int(((g > 1e-3) & (g < 80.0)).sum()) for g in gts)
     floor_bands = lidar['floor_no_crop_80m_by_row']
     assert sum(floor_bands['pixels']) == points and floor_bands['pixels'][0] == 0
