@@ -26,7 +26,7 @@ from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.overrides import apply_overrides, read_yaml
 
 
-DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder')
+DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder', 'bag')
 _TRAINING_SECTIONS = ('train', 'data')
 
 
@@ -183,8 +183,11 @@ class DataSettings:
 
     Attributes:
         source: ``kitti_odometry`` (``root/sequences/NN``), ``synthetic`` (the procedural
-            driving world, rendered at the model's size) or ``folder`` (image folders under
-            ``root``, each with ``intrinsics_file``).
+            driving world, rendered at the model's size), ``folder`` (image folders under
+            ``root``, each with ``intrinsics_file``) or ``bag`` (ROS 1 / ROS 2 bags: the
+            frames the node would track, :func:`tcsfm_ros.data.bag_sequence.
+            read_bag_segments`; ``root`` is a bag or a folder of bags, the sequences are bag
+            paths relative to it, ``'.'`` the root bag itself).
         root: dataset root (KITTI odometry root; the parent of the image folders); required
             by those two sources (checked when the data is built).
         train_sequences, val_sequences: the split, by sequence: KITTI sequence numbers
@@ -197,6 +200,10 @@ class DataSettings:
             instead of a car (``SyntheticConfig.tall_vehicle_share``).
         max_frames: use at most the first this many frames of every sequence (0 = all).
         intrinsics_file: per-folder intrinsics file name (``folder`` source).
+        image_topic, info_topic: the ``bag`` source's Image/CompressedImage and CameraInfo
+            topics (null: the bag's only image topic and its CameraInfo).
+        val_fraction: ``bag`` source: hold back this last fraction of every training bag's
+            frames for validation (0: none; a split point, so no window crosses it).
         window: frames per window (3: target in the middle, as the paper).
         stride: frame step inside a window.
         num_workers: DataLoader worker processes per training process.
@@ -213,6 +220,9 @@ class DataSettings:
     tall_vehicle_share: float = 0.0
     max_frames: int = 0
     intrinsics_file: str = 'intrinsics.yaml'
+    image_topic: Optional[str] = None
+    info_topic: Optional[str] = None
+    val_fraction: float = 0.0
     window: int = 3
     stride: int = 1
     num_workers: int = 2
@@ -256,6 +266,11 @@ class DataSettings:
                  'must be an integer >= 0', self.max_frames)
         _require(isinstance(self.intrinsics_file, str) and self.intrinsics_file,
                  f'{s}.intrinsics_file', 'must be a file name', self.intrinsics_file)
+        for name in ('image_topic', 'info_topic'):
+            _require(getattr(self, name) is None or isinstance(getattr(self, name), str),
+                     f'{s}.{name}', 'must be a topic name or null', getattr(self, name))
+        _require(_is_number(self.val_fraction) and 0 <= self.val_fraction < 1,
+                 f'{s}.val_fraction', 'must be a number in [0, 1)', self.val_fraction)
         _require(_is_int(self.window) and self.window >= 3 and self.window % 2 == 1,
                  f'{s}.window', 'must be an odd integer >= 3', self.window)
         for name in ('stride',):
