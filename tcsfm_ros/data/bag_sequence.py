@@ -1,15 +1,31 @@
-"""A camera topic of a ROS 1 / ROS 2 bag as a :class:`FrameSource` (via :mod:`bags`)."""
+"""A camera topic of a ROS 1 / ROS 2 bag as frames (via :mod:`bags`).
 
+* :class:`BagSequence`: the topic as one :class:`FrameSource` (rectified images only), for
+  evaluation and tests;
+* :func:`read_bag_segments`: the frames ``vo_node`` / ``tcsfm replay`` would track, as the
+  node prepares them (CameraInfo -> :class:`~tcsfm_ros.data.undistort.Undistorter`, mono16's
+  high byte, undistortion, ``input.stride``), split into :class:`BagSegments` where tracking
+  would restart (a stamp going back or jumping by more than ``input.max_gap_s``, a camera
+  change) and around every frame that cannot be used (counted with its reason, never
+  bridged). Training windows come from these segments (:mod:`tcsfm_ros.training.data`).
+"""
+
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.bags import BagReader
+from tcsfm_ros.data.bags import BagError, BagReader, CameraFrame, FrameError
 from tcsfm_ros.data.frames import Frame, FrameSource, PathLike, to_rgb8
 from tcsfm_ros.data.images import mono16_to_mono8
 from tcsfm_ros.data.robotcar import interpolate_poses
+from tcsfm_ros.data.undistort import Undistorter
+
+#: ``prepare(undistorted image, its intrinsics) -> (network image, network intrinsics,
+#: was_mono)``: the tracker's network input (:func:`tcsfm_ros.core.preprocess.network_input`).
+Prepare = Callable[[np.ndarray, Intrinsics], Tuple[np.ndarray, Intrinsics, bool]]
 
 
 class BagSequence(FrameSource):
@@ -102,3 +118,208 @@ class BagSequence(FrameSource):
                      stamp_ns=self.stamps_ns[index],
                      world_T_camera=None if pose is None else pose.copy(), depth=None,
                      name=self.names[index], was_mono=was_mono)
+
+
+class SegmentSource(FrameSource):
+    """One segment of :class:`BagSegments`: consecutive tracked frames, already network inputs."""
+
+    has_poses = False
+    has_depth = False
+
+    def __init__(self, frames: List[Frame], name: str):
+        self.frames, self.name = list(frames), name
+
+    def __len__(self) -> int:
+        """Return the number of frames."""
+        return len(self.frames)
+
+    def frame(self, index: int) -> Frame:
+        """Return frame ``index`` (network-sized RGB uint8, network intrinsics)."""
+        return self.frames[self._check_index(index)]
+
+    def __repr__(self) -> str:
+        """Name the segment."""
+        return f'SegmentSource({self.name!r}, frames={len(self)})'
+
+
+@dataclass
+class BagSegments:
+    """What :func:`read_bag_segments` found in one bag.
+
+    Attributes:
+        path: the bag.
+        topic: the image topic read.
+        segments: runs of frames the tracker would see one after the other (``input.stride``
+            applied), each a list of :class:`Frame` at the network's size (RGB uint8, the
+            network's intrinsics, the bag's stamp, name ``<bag>/<message index>``).
+        messages: image messages read.
+        skipped: frames left out by ``input.stride`` (as the tracker skips them).
+        rejected: ``(message index, reason)`` of every frame that could not be used.
+        splits: why each segment after the first started (a restart's or a rejection's reason).
+
+    """
+
+    path: Path
+    topic: str
+    segments: List[List[Frame]] = field(default_factory=list)
+    messages: int = 0
+    skipped: int = 0
+    rejected: List[Tuple[int, str]] = field(default_factory=list)
+    splits: List[str] = field(default_factory=list)
+
+    @property
+    def frames(self) -> int:
+        """Return the number of frames kept."""
+        return sum(len(s) for s in self.segments)
+
+    def rejected_by_reason(self) -> Dict[str, int]:
+        """Return how many frames were rejected per reason (message indices dropped)."""
+        counts: Dict[str, int] = {}
+        for _, reason in self.rejected:
+            counts[reason] = counts.get(reason, 0) + 1
+        return counts
+
+    def summary(self) -> str:
+        """Return one line: messages, kept, skipped, rejected (why), segment lengths."""
+        rejected = '; '.join(f'{n} x {r}' for r, n in self.rejected_by_reason().items())
+        return (f'{self.path} {self.topic}: {self.messages} image messages, {self.frames} '
+                f'frames kept, {self.skipped} skipped by input.stride, {len(self.rejected)} '
+                f'rejected{" (" + rejected + ")" if rejected else ""}; {len(self.segments)} '
+                f'segment(s) of {[len(s) for s in self.segments]} frames')
+
+
+class _SegmentBuilder:
+    """The node's camera cache and the session's restart rules, applied to bag frames."""
+
+    def __init__(self, found: BagSegments, stride: int, max_gap_s: float, prepare: Prepare):
+        self.found, self.stride, self.prepare = found, stride, prepare
+        self.max_gap_ns = int(max_gap_s * 1e9) if max_gap_s > 0 else None
+        self.camera: Optional[Undistorter] = None
+        self.camera_key = None
+        self.refused: Tuple[object, str] = (None, '')
+        self.last_stamp: Optional[int] = None
+        self.last_intrinsics: Optional[Intrinsics] = None
+        self.seen = 0
+        self.current: List[Frame] = []
+        self.reason = ''
+
+    def split(self, reason: str) -> None:
+        """End the current segment (if it has frames); the next frame starts a new one."""
+        if self.current:
+            self.found.segments.append(self.current)
+            self.current = []
+        self.reason = reason
+
+    def reject(self, index: int, reason: str) -> None:
+        """Count a frame that cannot be used; the windows do not bridge it."""
+        self.found.rejected.append((int(index), reason))
+        self.split(f'frame {index} rejected: {reason}')
+
+    def _set_camera(self, info) -> str:
+        """Use the frame's CameraInfo as FramePipeline.set_camera does; return a reason or ''."""
+        if info is not None:
+            from tcsfm_ros.pipeline import camera_key
+            key = camera_key(info.k, info.p, info.d, info.distortion_model, info.width,
+                             info.height, info.r)
+            if key != self.camera_key:
+                try:
+                    if key == self.refused[0]:
+                        raise ValueError(self.refused[1])
+                    camera = Undistorter(info.k, info.p, info.d, info.distortion_model,
+                                         info.width, info.height, info.r)
+                    self.camera, self.camera_key = camera, key
+                except ValueError as error:
+                    self.refused = (key, str(error))
+                    if self.camera is None:
+                        return f'camera_info rejected: {error}'
+        return '' if self.camera is not None else 'no camera_info at or before this frame'
+
+    def _restart_reason(self, stamp: int, intrinsics: Intrinsics) -> str:
+        """Return why the tracking session would restart at this frame (its rules), or ''."""
+        last = self.last_stamp
+        if last is None:
+            return ''
+        if stamp < last:
+            return f'stamp went back from {last} to {stamp} ns'
+        if self.max_gap_ns is not None and stamp - last > self.max_gap_ns:
+            return (f'stamp jumped forward by {(stamp - last) * 1e-9:.3f} s (more than '
+                    f'input.max_gap_s = {self.max_gap_ns * 1e-9:g} s)')
+        if self.last_intrinsics is not None and intrinsics != self.last_intrinsics:
+            return f'camera changed from {self.last_intrinsics} to {intrinsics}'
+        return ''
+
+    def add(self, item: CameraFrame) -> None:
+        """Prepare one decoded frame as the node does; keep, skip or reject it."""
+        reason = self._set_camera(item.camera_info)
+        if reason:
+            return self.reject(item.index, reason)
+        image = mono16_to_mono8(item.image) if item.encoding == 'mono16' else item.image
+        try:
+            image = self.camera.undistort(image)
+        except ValueError as error:
+            return self.reject(item.index, f'image rejected: {error}')
+        stamp, intrinsics = int(item.stamp_ns), self.camera.intrinsics
+        if stamp == self.last_stamp:
+            return self.reject(item.index, f'repeated stamp {stamp} ns')
+        restart = self._restart_reason(stamp, intrinsics)
+        if restart:
+            self.split(restart)
+            self.seen = 0
+        self.last_stamp, self.last_intrinsics = stamp, intrinsics
+        self.seen += 1
+        if (self.seen - 1) % self.stride:
+            self.found.skipped += 1
+            return None
+        network_image, network_k, was_mono = self.prepare(image, intrinsics)
+        if not self.current and self.found.segments:
+            self.found.splits.append(self.reason)
+        self.current.append(Frame(image=network_image, intrinsics=network_k, stamp_ns=stamp,
+                                  name=f'{self.found.path.name}/{item.index:06d}',
+                                  was_mono=bool(was_mono)))
+        return None
+
+
+def read_bag_segments(path: PathLike, prepare: Prepare, image_topic: Optional[str] = None,
+                      info_topic: Optional[str] = None, stride: int = 1,
+                      max_gap_s: float = 5.0, max_frames: int = 0) -> BagSegments:
+    """Read the frames the node would track from one bag topic, split into segments.
+
+    Args:
+        path: a ROS 1 ``.bag``, a rosbag2 folder or a bare ``.mcap`` / ``.db3`` file.
+        prepare: the network input of an undistorted image (see :data:`Prepare`).
+        image_topic: Image / CompressedImage topic; None picks the bag's only one.
+        info_topic: its CameraInfo topic; None picks the sibling ``camera_info`` or the only one.
+        stride: ``input.stride`` (every stride-th frame after each (re)start, as the tracker).
+        max_gap_s: ``input.max_gap_s`` (0: a gap never splits).
+        max_frames: stop after this many kept frames (0: all).
+
+    Raises:
+        BagError: one line naming the bag: it cannot be opened, the topic is unknown or
+            ambiguous, there is no CameraInfo topic, the bag is truncated or broken, or no
+            frame is usable (with the rejection reasons).
+
+    """
+    path = Path(path)
+    with BagReader(path) as reader:
+        topic = reader.pick_image_topic(image_topic)
+        if reader.pick_info_topic(topic, info_topic) is None:
+            raise BagError(path, f'no CameraInfo topic for {topic!r} (topics: '
+                           f'{reader.topics()}); training needs the camera calibration')
+        found = BagSegments(path, topic)
+        builder = _SegmentBuilder(found, stride, max_gap_s, prepare)
+        for item in reader.frames_with_errors(topic, info_topic):
+            if max_frames and found.frames + len(builder.current) >= max_frames:
+                break
+            found.messages += 1
+            if isinstance(item, FrameError):
+                if item.fatal:
+                    raise BagError(path, item.reason, topic, item.index)
+                builder.reject(item.index, item.reason)
+            else:
+                builder.add(item)
+        builder.split('end of the bag')
+    if not found.segments:
+        rejected = '; '.join(f'{n} x {r}' for r, n in found.rejected_by_reason().items())
+        raise BagError(path, f'no usable frame on {topic!r} ({found.messages} image messages'
+                       f'{": " + rejected if rejected else ""})')
+    return found

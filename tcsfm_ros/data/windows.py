@@ -74,6 +74,10 @@ class WindowDataset(Dataset):
         targets: source indices of the targets to produce (e.g. the frames of a split list), in
             this order; a target whose window leaves the sequence raises ``ValueError``.
             Default: every index whose window fits, so ``len = N - 2 * stride * (window // 2)``.
+        prepared: the source's frames already are network inputs (``width x height``, with
+            the network's intrinsics: :class:`tcsfm_ros.data.bag_sequence.SegmentSource`, made
+            by the tracker's own pre-processing); they are used as they are (``crop`` and
+            ``intrinsics_scaling`` do not apply) and a frame of another size raises.
 
     A sample is a dict:
 
@@ -91,7 +95,7 @@ class WindowDataset(Dataset):
 
     def __init__(self, source: FrameSource, height: int, width: int, window: int = 3,
                  stride: int = 1, crop: bool = False, intrinsics_scaling: str = 'pixel_centre',
-                 targets: Optional[Sequence[int]] = None):
+                 targets: Optional[Sequence[int]] = None, prepared: bool = False):
         if window < 1 or window % 2 == 0:
             raise ValueError(f'window must be a positive odd number of frames, got {window}')
         if stride < 1:
@@ -104,7 +108,7 @@ class WindowDataset(Dataset):
         self.source = source
         self.height, self.width = int(height), int(width)
         self.window, self.stride, self.crop = window, stride, crop
-        self.intrinsics_scaling = intrinsics_scaling
+        self.intrinsics_scaling, self.prepared = intrinsics_scaling, prepared
         self.half = stride * (window // 2)
         count = len(source)
         if targets is None:
@@ -128,6 +132,12 @@ class WindowDataset(Dataset):
     def prepare(self, frame: Frame) -> Tuple[np.ndarray, Intrinsics, Optional[np.ndarray]]:
         """Crop (optionally) and resize one frame: ``(image uint8 HxWx3, K, depth or None)``."""
         image, intrinsics, depth = frame.image, frame.intrinsics, frame.depth
+        if self.prepared:
+            if image.shape[:2] != (self.height, self.width):
+                raise ValueError(f'{frame.name}: a prepared frame is {image.shape[1]}x'
+                                 f'{image.shape[0]}, not the network size '
+                                 f'{self.width}x{self.height}')
+            return image, intrinsics, depth
         if self.crop:
             left, top, crop_w, crop_h = aspect_crop_box(image.shape[1], image.shape[0],
                                                         self.width, self.height)

@@ -2,13 +2,14 @@
 
 * :func:`build_training_networks`: fresh (or initialised) depth and egomotion networks.
 * :func:`build_data`: training / validation loaders from the ``data:`` section
-  (:class:`DataBundle`), sharded over the processes.
+  (:class:`DataBundle`, with a report of the windows and, for bags, the segments found),
+  sharded over the processes.
 * :func:`total_steps`: the run length; :func:`amp_dtype`: the networks' autocast dtype.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
-from typing import Optional
+from typing import List, Optional
 
 import torch
 
@@ -30,6 +31,7 @@ class DataBundle:
     val_loader: Optional[torch.utils.data.DataLoader]
     val_windows: int
     has_depth: bool
+    report: List[str] = field(default_factory=list)
 
 
 def build_training_networks(config: TrainingConfig, device: torch.device):
@@ -55,8 +57,14 @@ def build_training_networks(config: TrainingConfig, device: torch.device):
 def build_data(config: TrainingConfig, context: DistributedContext) -> DataBundle:
     """Build the training and validation loaders (sharded over the processes)."""
     data, train = config.data, config.train
-    train_set = training_data.build_windows(data, config.core, data.train_sequences)
-    val_set = training_data.build_windows(data, config.core, data.val_sequences)
+    report: List[str] = []
+    if data.source == 'bag':
+        train_set, val_set, report = training_data.build_bag_windows(data, config.core)
+    else:
+        train_set = training_data.build_windows(data, config.core, data.train_sequences)
+        val_set = training_data.build_windows(data, config.core, data.val_sequences)
+    report.append(f'{len(train_set)} training windows, '
+                  f'{0 if val_set is None else len(val_set)} validation windows')
     depth_available = training_data.has_depth(train_set)
     if not depth_available:
         if config.core.loss.supervised_depth_weight > 0:
@@ -79,7 +87,7 @@ def build_data(config: TrainingConfig, context: DistributedContext) -> DataBundl
         val_loader = training_data.build_val_loader(val_set, train.batch_size, data.num_workers,
                                                     context.rank, context.world_size, pin)
     return DataBundle(loader, sampler, steps_per_epoch, len(train_set), val_loader,
-                      0 if val_set is None else len(val_set), depth_available)
+                      0 if val_set is None else len(val_set), depth_available, report)
 
 
 def total_steps(config: TrainingConfig, steps_per_epoch: int) -> int:

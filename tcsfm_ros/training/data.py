@@ -5,13 +5,19 @@ Sources: ``kitti_odometry`` (:class:`tcsfm_ros.data.kitti.KittiOdometrySequence`
 :class:`FrameSource` by :class:`SyntheticSource`) and ``folder``
 (:class:`tcsfm_ros.data.folder.ImageFolder`). Every sequence becomes a
 :class:`tcsfm_ros.data.windows.WindowDataset` at the model's size; the sequences of a split are
-concatenated. The sampler is a :class:`torch.utils.data.DistributedSampler` (one replica when
-not distributed) that can start part-way into an epoch, so a resumed run sees the batches the
+concatenated. The ``bag`` source (:func:`build_bag_windows`) reads each bag once with
+:func:`tcsfm_ros.data.bag_sequence.read_bag_segments`: the frames the node would track
+(undistorted, ``input.stride``), turned into network inputs by the tracker's own
+pre-processing (:func:`tcsfm_ros.core.preprocess.network_input`), one ``WindowDataset`` per
+segment so that no window crosses a restart, a rejected frame or the held-back tail.
+
+The sampler is a :class:`torch.utils.data.DistributedSampler` (one replica when not
+distributed) that can start part-way into an epoch, so a resumed run sees the batches the
 uninterrupted run would have seen.
 """
 
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional
+from typing import Dict, Iterator, List, Optional, Tuple
 
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, DistributedSampler, Subset
@@ -126,6 +132,106 @@ def build_windows(data: DataSettings, config: Config, sequences) -> Optional[Dat
             raise ConfigError(f'data: sequence {sequence!r} has {len(source)} frames, too few '
                               f'for one window of {data.window} frames at stride {data.stride}')
         parts.append(windows)
+    return parts[0] if len(parts) == 1 else ConcatDataset(parts)
+
+
+def _bag_path(data: DataSettings, sequence) -> Path:
+    """Return the bag of ``sequence``: ``'.'`` is ``data.root`` itself, else a path under it."""
+    if not data.root:
+        raise ConfigError('data.root: is required for the bag source (a bag or a folder of '
+                          'bags)')
+    name = str(sequence)
+    if name in ('', '.'):
+        return Path(data.root)
+    return Path(name) if Path(name).is_absolute() else Path(data.root) / name
+
+
+def read_bag(data: DataSettings, config: Config, sequence):
+    """Read one bag of the ``bag`` source (:class:`~tcsfm_ros.data.bag_sequence.BagSegments`).
+
+    Raises:
+        ConfigError: one line naming the bag and what is wrong with it (missing, unknown or
+            ambiguous topic, no CameraInfo, truncated or broken, no usable frame).
+
+    """
+    from tcsfm_ros.core.preprocess import network_input
+    from tcsfm_ros.data.bag_sequence import read_bag_segments
+    from tcsfm_ros.data.bags import BagError
+
+    def prepare(image, intrinsics):
+        return network_input(image, intrinsics, config)
+
+    path = _bag_path(data, sequence)
+    try:
+        return read_bag_segments(path, prepare, data.image_topic, data.info_topic,
+                                 config.input.stride, config.input.max_gap_s, data.max_frames)
+    except BagError as error:
+        raise ConfigError(f'data: bag {str(sequence)!r}: {error}') from None
+
+
+def hold_back(segments: List[list], fraction: float) -> Tuple[List[list], List[list]]:
+    """Split segments at the frame ``round(N * (1 - fraction))``: ``(head, tail)`` segments."""
+    total = sum(len(s) for s in segments)
+    cut = total - int(round(total * fraction)) if fraction > 0 else total
+    head, tail, seen = [], [], 0
+    for segment in segments:
+        keep = max(0, min(len(segment), cut - seen))
+        if keep:
+            head.append(segment[:keep])
+        if keep < len(segment):
+            tail.append(segment[keep:])
+        seen += len(segment)
+    return head, tail
+
+
+def _segment_windows(data: DataSettings, config: Config, segments: List[list],
+                     name: str) -> Tuple[List[WindowDataset], int]:
+    """Return one WindowDataset per segment long enough for a window, and the windows."""
+    from tcsfm_ros.data.bag_sequence import SegmentSource
+    parts = []
+    for index, segment in enumerate(segments):
+        windows = WindowDataset(SegmentSource(segment, f'{name}#{index}'),
+                                config.model.image_height, config.model.image_width,
+                                window=data.window, stride=data.stride, prepared=True)
+        if len(windows):
+            parts.append(windows)
+    return parts, sum(len(p) for p in parts)
+
+
+def build_bag_windows(data: DataSettings, config: Config
+                      ) -> Tuple[Dataset, Optional[Dataset], List[str]]:
+    """Return ``(train windows, validation windows or None, report lines)`` of the bag source.
+
+    Each training bag's last ``data.val_fraction`` of frames is held back for validation,
+    beside the windows of ``data.val_sequences`` (validation bags).
+    """
+    train_parts, val_parts, report = [], [], []
+    splits = [(s, 'train') for s in data.train_sequences]
+    splits += [(s, 'val') for s in data.val_sequences]
+    for sequence, split in splits:
+        found = read_bag(data, config, sequence)
+        head, tail = found.segments, []
+        if split == 'train':
+            head, tail = hold_back(found.segments, data.val_fraction)
+        parts, count = _segment_windows(data, config, head, found.path.name)
+        line = f'{split} bag {found.summary()}; {count} {split} windows'
+        (train_parts if split == 'train' else val_parts).extend(parts)
+        if tail:
+            held, held_count = _segment_windows(data, config, tail, found.path.name + '-tail')
+            val_parts.extend(held)
+            line += (f', {held_count} validation windows in the held-back tail '
+                     f'({sum(len(t) for t in tail)} frames)')
+        report.append(line)
+    if not train_parts:
+        raise ConfigError(f'data: the training bags give no window of {data.window} frames at '
+                          f'stride {data.stride} ({"; ".join(report)})')
+    if data.val_fraction > 0 and not val_parts:
+        raise ConfigError(f'data.val_fraction: {data.val_fraction} holds back too few frames '
+                          f'for one window ({"; ".join(report)})')
+    return (_concat(train_parts), _concat(val_parts) if val_parts else None, report)
+
+
+def _concat(parts: List[Dataset]) -> Dataset:
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
 
 

@@ -13,6 +13,7 @@ averages the gradients, and rank 0 alone logs and writes checkpoints.
 
 from dataclasses import dataclass, field
 from pathlib import Path
+import sys
 import time
 from typing import Dict, Iterator, List, Optional
 
@@ -206,6 +207,10 @@ def _build_run(config: TrainingConfig, out: Path, resume, stop_at: Optional[int]
     """Build networks, data, optimiser; resume; wrap the objective. Return ``(run, progress)``."""
     depth, egomotion = build_training_networks(config, context.device)
     bundle = build_data(config, context)
+    if context.is_main:
+        for line in bundle.report:
+            print(f'tcsfm train: data: {line}', file=sys.stderr, flush=True)
+        (out / 'data_report.txt').write_text(''.join(f'{line}\n' for line in bundle.report))
     total = total_steps(config, bundle.steps_per_epoch)
     optimiser = build_optimiser(depth, egomotion, config.train)
     dtype = amp_dtype(config, context.device)
