@@ -198,6 +198,11 @@ class DataSettings:
         moving_objects: independently moving vehicles per synthetic sequence (0: none).
         tall_vehicle_share: chance that a synthetic moving vehicle is a van, lorry or bus
             instead of a car (``SyntheticConfig.tall_vehicle_share``).
+        speed_factor, frame_rate_hz, camera_height_m, pitch_deg, roll_deg, hfov_deg: the
+            synthetic world's ranges (``SyntheticConfig``, :mod:`tcsfm_ros.data.synthetic.
+            mounting`): each a number or a ``[low, high]`` pair drawn per sequence from its
+            seed (cruising-speed factor; frame rate, Hz, null = 10; camera height, m; pitch and
+            roll, degrees; horizontal field of view, degrees, null = KITTI 00's lens).
         max_frames: use at most the first this many frames of every sequence (0 = all).
         intrinsics_file: per-folder intrinsics file name (``folder`` source).
         image_topic, info_topic: the ``bag`` source's Image/CompressedImage and CameraInfo
@@ -218,6 +223,12 @@ class DataSettings:
     frames: int = 200
     moving_objects: int = 0
     tall_vehicle_share: float = 0.0
+    speed_factor: Any = 1.0
+    frame_rate_hz: Any = None
+    camera_height_m: Any = 1.65
+    pitch_deg: Any = 0.0
+    roll_deg: Any = 0.0
+    hfov_deg: Any = None
     max_frames: int = 0
     intrinsics_file: str = 'intrinsics.yaml'
     image_topic: Optional[str] = None
@@ -262,6 +273,12 @@ class DataSettings:
         _require(_is_number(self.tall_vehicle_share) and 0 <= self.tall_vehicle_share <= 1,
                  f'{s}.tall_vehicle_share', 'must be a number in [0, 1]',
                  self.tall_vehicle_share)
+        from tcsfm_ros.data.synthetic.mounting import check_range, RANGE_FIELDS
+        for name in RANGE_FIELDS:
+            try:
+                object.__setattr__(self, name, check_range(name, getattr(self, name)))
+            except ValueError as error:
+                raise ConfigError(f'{s}.{error}') from None
         _require(_is_int(self.max_frames) and self.max_frames >= 0, f'{s}.max_frames',
                  'must be an integer >= 0', self.max_frames)
         _require(isinstance(self.intrinsics_file, str) and self.intrinsics_file,
