@@ -30,6 +30,7 @@ setup(
         'torch>=2.1',
         'numpy',
         'opencv-python-headless',
+        'pillow',  # the authors' preprocessing: LANCZOS resize and the JPEG round trip
         'pyyaml',
         'rosbags>=0.10',  # ROS 1 / ROS 2 bag I/O without a ROS install
         'mcap>=1.1',      # streaming MCAP reads that recover the chunks of a truncated bag

@@ -29,6 +29,8 @@
     egomotion:
       iterations: 4             # feedback-coupled passes
       average_forward_inverse: true
+      average: se3              # se3 (mean on SE(3)) | vector ((xi_fwd - xi_inv) / 2, the authors')
+      integration: warp         # warp (inverse of the warp transform) | se3_exp (the authors')
       window: causal            # causal | centred (the paper's; output one frame late)
       refine: 'off'             # off | photometric (pose refinement; docs/eval/refine.md)
       refine_iterations: 4      # LM iterations per pyramid level
@@ -43,6 +45,7 @@
       filter_window: 9          # temporal median over this many frames
       max_ground_angle_deg: 5.0
       min_ground_pixels: 50
+      ground_normals: central   # central | dnet (DNet's four-neighbour normals, the authors')
     pft:
       mode: 'off'               # off | per_frame | continual
       epochs: 20
@@ -57,3 +60,8 @@
       crop: false               # crop to the network's aspect ratio instead of squashing
       max_gap_s: 5.0            # a stamp jump forward beyond this restarts tracking (0: never)
       flip_post_process: false  # also run depth on the mirrored image and blend (2x depth cost; not with PFT)
+      resize: area              # area (OpenCV INTER_AREA) | lanczos (Pillow, the authors')
+      jpeg_quality: 0           # 1..100: JPEG round trip before the networks (the authors': 75)
+      intrinsics_scaling: model # model | pixel_centre | plain (the authors')
+    inference:
+      dtype: float32            # float32 | float64 (conformance, debugging; slower)

@@ -4,6 +4,7 @@ A front end: the options become one :class:`tcsfm_ros.replay.ReplaySettings`. Se
 :mod:`tcsfm_ros.replay` for what is written and the frame conventions.
 """
 
+from pathlib import Path
 import sys
 
 
@@ -20,8 +21,9 @@ def _run(args) -> int:
             preset=args.preset, overrides=parse_overrides(args.set), device=args.device,
             progress=not args.quiet, path_max_length=args.path_max_length,
             preview_every=args.preview_every, video=not args.no_video, storage=args.storage,
-            overwrite=args.overwrite)
-        result = replay(args.bag, args.out, settings)
+            overwrite=args.overwrite, max_frames=args.max_frames)
+        out = args.out or str(Path('out') / 'replay' / (Path(args.bag).stem or 'bag'))
+        result = replay(args.bag, out, settings)
     except (BagError, CheckpointError, ConfigError, ReplayError, OSError) as error:
         print(f'tcsfm replay: {error}', file=sys.stderr)
         return 2
@@ -43,7 +45,7 @@ def add_parser(subparsers):
                     '/depth/camera_info, /tf), depth previews, a trajectory plot, report.md '
                     'and metrics.json to --out.')
     parser.add_argument('bag', help='ROS 1 .bag, rosbag2 folder, or .mcap/.db3 file')
-    parser.add_argument('--out', required=True, help='output folder')
+    parser.add_argument('--out', help='output folder (default: out/replay/<bag name>)')
     parser.add_argument('--image-topic', help='Image/CompressedImage topic (default: the only '
                         'one)')
     parser.add_argument('--info-topic', help='CameraInfo topic (default: next to the image)')
@@ -74,6 +76,9 @@ def add_parser(subparsers):
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace earlier replay outputs in --out')
+    parser.add_argument('--max-frames', type=int, default=0, metavar='N',
+                        help='stop after N image messages (all outputs are written for them; '
+                        'default: the whole topic)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     parser.set_defaults(handler=_run)
     return parser

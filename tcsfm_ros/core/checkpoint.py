@@ -44,7 +44,7 @@ FORMAT = 'tcsfm_ros.checkpoint'
 VERSION = 1
 # Named configs for the authors' checkpoints, which carry none (DESIGN.md §1).
 AUTHORS_PRESETS = {
-    'authors_kitti': lambda: Config(model=ModelConfig.authors_kitti()),
+    'authors_kitti': Config.authors_kitti,
 }
 _MAX_LISTED = 5
 # The ImageNet classifier of the ResNet18 encoder: kept in the module tree so torchvision-layout
@@ -100,6 +100,18 @@ class Checkpoint:
     depth_state_dict: Dict[str, torch.Tensor]
     egomotion_state_dict: Dict[str, torch.Tensor]
     metadata: Dict[str, Any]
+
+    @property
+    def run_config(self) -> Config:
+        """Return the config a tracker runs this checkpoint with (vo_node's and replay's base).
+
+        The authors' format: the whole preset (their pipeline, :meth:`Config.authors_kitti`).
+        Ours: the embedded ``model`` and ``loss``, :class:`Config` defaults elsewhere (the
+        embedded sections say how the model was trained, not how a robot runs it).
+        """
+        if self.metadata.get('source_format') == 'authors':
+            return self.config
+        return Config(model=self.config.model, loss=self.config.loss)
 
     def networks(self, device='cpu') -> Tuple[DepthNetwork, EgomotionNetwork]:
         """Return ``(depth, egomotion)`` with the weights loaded strictly, on device, in eval()."""

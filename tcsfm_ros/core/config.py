@@ -32,6 +32,15 @@ class EgomotionConfig:
     Attributes:
         iterations: pose-network passes (4 on KITTI; pass i > 1 sees the re-synthesised source).
         average_forward_inverse: combine the forward and the negated inverse estimate.
+        average: how the two are combined: ``se3`` (ours: the mean of the two transforms on
+            SE(3), ``exp((log A + log B^-1) / 2)``) or ``vector`` (the authors' evaluation:
+            ``(xi_fwd - xi_inv) / 2`` in the 6-vector, then mapped as ``integration`` says).
+        integration: how a 6-vector becomes the frame-to-frame motion that is integrated:
+            ``warp`` (ours: the exact inverse of the transform the view synthesis warps with,
+            so the trajectory is the motion the networks are photometrically consistent
+            with) or ``se3_exp`` (the authors' evaluation: the SE(3) exponential of the
+            vector, translation first, whatever the model's parameterisation). The same for
+            ``se3_exp`` models.
         window: ``causal`` (the source precedes the target; the default) or ``centred``
             (target between its neighbours, as the paper; output one frame late).
         refine: test-time pose refinement after the passes (and after PFT):
@@ -48,6 +57,8 @@ class EgomotionConfig:
 
     iterations: int = 4
     average_forward_inverse: bool = True
+    average: str = 'se3'
+    integration: str = 'warp'
     window: str = 'causal'
     refine: str = 'off'
     refine_iterations: int = 4
@@ -60,6 +71,12 @@ class EgomotionConfig:
         """Validate every field."""
         _require(isinstance(self.iterations, int) and 1 <= self.iterations <= 32, 'egomotion',
                  'iterations', 'must be an integer in 1..32', self.iterations)
+        _require(self.average in ('se3', 'vector'), 'egomotion', 'average',
+                 "must be 'se3' (mean on SE(3)) or 'vector' ((xi_fwd - xi_inv) / 2)",
+                 self.average)
+        _require(self.integration in ('warp', 'se3_exp'), 'egomotion', 'integration',
+                 "must be 'warp' (inverse of the warp transform) or 'se3_exp'",
+                 self.integration)
         _require(self.window in ('causal', 'centred'), 'egomotion', 'window',
                  "must be 'causal' (sources before the target) or 'centred' (the paper's; "
                  'output one frame late)', self.window)
@@ -180,6 +197,10 @@ class ScaleConfig:
         filter_window: median over this many most recent valid per-frame estimates.
         max_ground_angle_deg: ground normals must be within this angle of the expected one.
         min_ground_pixels: fewer ground pixels than this makes a frame's estimate invalid.
+        ground_normals: how the surface normals of the ground test are computed: ``central``
+            (ours: one cross product of central differences) or ``dnet`` (DNet's
+            ``ScaleRecovery``, as the authors evaluate: the mean of four neighbour cross
+            products, reflection-padded; :func:`tcsfm_ros.core.scale.dnet_surface_normals`).
 
     """
 
@@ -189,6 +210,7 @@ class ScaleConfig:
     filter_window: int = 9
     max_ground_angle_deg: float = 5.0
     min_ground_pixels: int = 50
+    ground_normals: str = 'central'
 
     def __post_init__(self):
         """Validate every field."""
@@ -204,6 +226,8 @@ class ScaleConfig:
                  'must be in (0, 90) degrees', self.max_ground_angle_deg)
         _require(isinstance(self.min_ground_pixels, int) and self.min_ground_pixels >= 1, s,
                  'min_ground_pixels', 'must be an integer >= 1', self.min_ground_pixels)
+        _require(self.ground_normals in ('central', 'dnet'), s, 'ground_normals',
+                 "must be 'central' or 'dnet'", self.ground_normals)
 
 
 @dataclass(frozen=True)
@@ -244,6 +268,16 @@ class InputConfig:
             flip_post_process`); the blended depth is the one used for scale, egomotion and
             output. Doubles the depth network's cost. It refines the network's own prediction,
             so it cannot be combined with PFT (which replaces that prediction).
+        resize: the filter that resizes the 8-bit image to the network input: ``area``
+            (ours: OpenCV ``INTER_AREA``) or ``lanczos`` (Pillow ``LANCZOS``, as the authors'
+            KITTI preprocessing; mono images are resized as one grey channel).
+        jpeg_quality: 1..100 stores the resized 8-bit frame as a JPEG of this quality with
+            Pillow's encoder and feeds the decoded frame to the networks (the authors' KITTI
+            data are such JPEGs, quality 75, and their checkpoints were trained on them);
+            0 (default) keeps it lossless.
+        intrinsics_scaling: how K follows the resize: ``model`` (the model's convention:
+            ``plain`` for the authors' warp, ``pixel_centre`` for ours), ``pixel_centre``
+            (``cx' = (cx + 0.5) s - 0.5``) or ``plain`` (rows of K times the resize factors).
 
     """
 
@@ -251,6 +285,9 @@ class InputConfig:
     crop: bool = False
     max_gap_s: float = 5.0
     flip_post_process: bool = False
+    resize: str = 'area'
+    jpeg_quality: int = 0
+    intrinsics_scaling: str = 'model'
 
     def __post_init__(self):
         """Validate every field."""
@@ -261,6 +298,14 @@ class InputConfig:
                  'max_gap_s', 'must be a finite number of seconds >= 0', self.max_gap_s)
         _require(isinstance(self.flip_post_process, bool), 'input', 'flip_post_process',
                  'must be true or false', self.flip_post_process)
+        _require(self.resize in ('area', 'lanczos'), 'input', 'resize',
+                 "must be 'area' (OpenCV INTER_AREA) or 'lanczos' (Pillow LANCZOS)", self.resize)
+        _require(isinstance(self.jpeg_quality, int) and not isinstance(self.jpeg_quality, bool)
+                 and 0 <= self.jpeg_quality <= 100, 'input', 'jpeg_quality',
+                 'must be an integer in 0..100 (0 = no JPEG round trip)', self.jpeg_quality)
+        _require(self.intrinsics_scaling in ('model', 'pixel_centre', 'plain'), 'input',
+                 'intrinsics_scaling', "must be 'model', 'pixel_centre' or 'plain'",
+                 self.intrinsics_scaling)
 
 
 class PFTMode(str, enum.Enum):
@@ -320,6 +365,24 @@ class PFTConfig:
 
 
 @dataclass(frozen=True)
+class InferenceConfig:
+    """How the tracker runs its networks.
+
+    Attributes:
+        dtype: ``float32`` (default) or ``float64`` (conformance checks and debugging:
+            networks, images and geometry in double precision, several times slower).
+
+    """
+
+    dtype: str = 'float32'
+
+    def __post_init__(self):
+        """Validate every field."""
+        _require(self.dtype in ('float32', 'float64'), 'inference', 'dtype',
+                 "must be 'float32' or 'float64'", self.dtype)
+
+
+@dataclass(frozen=True)
 class Config:
     """All core sections."""
 
@@ -332,6 +395,7 @@ class Config:
     # The dotted names input.* are the documented interface, hence the builtin's name.
     input: InputConfig = field(default_factory=InputConfig)  # noqa: A003
     motion: MotionConfig = field(default_factory=MotionConfig)  # core/motion.py
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
 
     def __post_init__(self):
         """Reject combinations of sections that cannot work together."""
@@ -339,6 +403,31 @@ class Config:
             raise ConfigError(f'input.flip_post_process: cannot be combined with pft.mode='
                               f'{self.pft.mode.value} (PFT replaces the prediction the flip '
                               f'post-processing refines); set one of them off')
+
+    @classmethod
+    def authors_kitti(cls) -> 'Config':
+        """Return the authors' KITTI pipeline for their released checkpoints (``authors_kitti``).
+
+        Their weights and output interpretation (:meth:`ModelConfig.authors_kitti`), their
+        preprocessing (Pillow LANCZOS, a quality-75 JPEG round trip, plain K scaling), their
+        2-frame window (the previous frame is the source), their ``(xi_fwd - xi_inv) / 2``
+        average integrated with the SE(3) exponential, DNet's per-pair scale (1.65 m, lower
+        median, no temporal filter) and their training loss; PFT settings as their
+        ``run_sequential_optimization.py`` (off by default, as in their VO evaluation).
+        ``docs/authors.md`` lists each choice with its source.
+        """
+        return cls(model=ModelConfig.authors_kitti(),
+                   egomotion=EgomotionConfig(iterations=4, average_forward_inverse=True,
+                                             average='vector', integration='se3_exp',
+                                             window='causal'),
+                   loss=LossConfig.authors_code(),
+                   scale=ScaleConfig(mode=ScaleMode.CAMERA_HEIGHT, camera_height_m=1.65,
+                                     filter_window=1, max_ground_angle_deg=5.0,
+                                     min_ground_pixels=1, ground_normals='dnet'),
+                   pft=PFTConfig(mode=PFTMode.OFF, epochs=20, average_last=5,
+                                 learning_rate=2e-4, prior_weight=0.1),
+                   input=InputConfig(resize='lanczos', jpeg_quality=75,
+                                     intrinsics_scaling='plain'))
 
     def to_dict(self) -> Dict[str, Dict[str, Any]]:
         """Plain nested dict of built-in types (YAML/JSON/checkpoint safe)."""

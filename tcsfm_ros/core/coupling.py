@@ -156,6 +156,49 @@ def combine_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor,
         ``[B,4,4]`` target_T_source.
 
     """
-    forward = target_T_source_from_vector(xi_forward, parameterisation)
-    inverse = se3.inverse(target_T_source_from_vector(xi_inverse, parameterisation))
+    return average_forward_inverse(xi_forward, xi_inverse, parameterisation)
+
+
+def motion_from_vector(xi: torch.Tensor, parameterisation: Parameterisation,
+                       integration: str = 'warp') -> torch.Tensor:
+    """Return the frame-to-frame motion ``target_T_source`` ``[B,4,4]`` of ``[B,6]`` vectors.
+
+    ``integration`` (``egomotion.integration``): ``warp`` is
+    :func:`target_T_source_from_vector` (the inverse of the transform the view synthesis
+    warps with); ``se3_exp`` is the SE(3) exponential of the vector (``[t, r]``, translation
+    ``J(r) t``), what the authors' evaluation integrates whatever the parameterisation. The
+    two coincide for ``se3_exp`` models.
+    """
+    if integration == 'se3_exp':
+        return se3.exp(xi)
+    if integration != 'warp':
+        raise ValueError(f"integration must be 'warp' or 'se3_exp', got {integration!r}")
+    return target_T_source_from_vector(xi, parameterisation)
+
+
+def average_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor,
+                            parameterisation: Parameterisation, average: str = 'se3',
+                            integration: str = 'warp') -> torch.Tensor:
+    """Combine the forward and the inverse estimate into one ``target_T_source`` ``[B,4,4]``.
+
+    ``average`` (``egomotion.average``): ``se3`` maps each vector with
+    :func:`motion_from_vector` (the inverse one inverted) and averages the two transforms on
+    SE(3), ``exp((log A + log B) / 2)`` (with ``warp`` this is
+    :func:`combine_forward_inverse`); ``vector`` averages in the 6-vector,
+    ``(xi_fwd - xi_inv) / 2``, and maps the mean (the authors' evaluation).
+
+    Args:
+        xi_forward: ``[B,6]``, ~ log(target_T_source).
+        xi_inverse: ``[B,6]``, ~ log(source_T_target).
+        parameterisation: of the vectors.
+        average: ``se3`` or ``vector``.
+        integration: ``warp`` or ``se3_exp``.
+
+    """
+    if average == 'vector':
+        return motion_from_vector(0.5 * (xi_forward - xi_inverse), parameterisation, integration)
+    if average != 'se3':
+        raise ValueError(f"average must be 'se3' or 'vector', got {average!r}")
+    forward = motion_from_vector(xi_forward, parameterisation, integration)
+    inverse = se3.inverse(motion_from_vector(xi_inverse, parameterisation, integration))
     return se3.exp(0.5 * (se3.log(forward) + se3.log(inverse)))

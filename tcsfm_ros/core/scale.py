@@ -51,8 +51,35 @@ def surface_normals(points: torch.Tensor) -> torch.Tensor:
     return normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
 
+def dnet_surface_normals(points: torch.Tensor) -> torch.Tensor:
+    """Return unit normals ``[B,3,H,W]`` of a point map ``[B,3,H,W]`` as DNet computes them.
+
+    DNet's ``ScaleRecovery`` (used by the authors' evaluation): at each interior pixel the
+    mean of four unit cross products of neighbour offsets (left x up, right x down, the two
+    left diagonals, the two right diagonals), normalised again; the one-pixel border takes
+    the normals of its reflection (mirror without repeating the edge).
+    """
+    def unit(vector):
+        return vector / vector.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+    centre = points[..., 1:-1, 1:-1]
+
+    def offset(rows: slice, cols: slice) -> torch.Tensor:
+        return points[..., rows, cols] - centre
+
+    top, middle, bottom = slice(0, -2), slice(1, -1), slice(2, None)
+    left, right = slice(0, -2), slice(2, None)
+    pairs = ((offset(middle, left), offset(top, middle)),
+             (offset(middle, right), offset(bottom, middle)),
+             (offset(top, left), offset(bottom, left)),
+             (offset(top, right), offset(bottom, right)))
+    normal = torch.stack([unit(torch.linalg.cross(a, b, dim=1)) for a, b in pairs]).mean(0)
+    return torch.nn.functional.pad(unit(normal), (1, 1, 1, 1), mode='reflect')
+
+
 def estimate_camera_height(depth: torch.Tensor, k: torch.Tensor, up: torch.Tensor,
-                           max_angle_deg: float = 5.0, min_pixels: int = 50) -> GroundEstimate:
+                           max_angle_deg: float = 5.0, min_pixels: int = 50,
+                           normals: str = 'central') -> GroundEstimate:
     """Estimate the camera height above the ground seen in ``depth``.
 
     Args:
@@ -61,16 +88,22 @@ def estimate_camera_height(depth: torch.Tensor, k: torch.Tensor, up: torch.Tenso
         up: ``[3]`` or ``[B,3]`` unit vector pointing away from the ground, in the camera frame.
         max_angle_deg: a pixel is ground when its normal is within this angle of ``up``.
         min_pixels: fewer ground pixels than this makes the estimate invalid.
+        normals: ``central`` (:func:`surface_normals`) or ``dnet``
+            (:func:`dnet_surface_normals`, ``scale.ground_normals``).
 
+    The height is ``torch.median`` (the lower of the two middle values for an even count) of
+    ``|n . P|`` over the ground pixels, as DNet takes it.
     """
     batch, _, height, width = depth.shape
     up = torch.as_tensor(up, dtype=depth.dtype, device=depth.device).reshape(-1, 3)
     up = (up / up.norm(dim=1, keepdim=True)).expand(batch, 3)[:, :, None, None]
     points = backproject(depth, k).reshape(batch, 3, height, width)
-    normals = surface_normals(points)
+    if normals not in ('central', 'dnet'):
+        raise ValueError(f"normals must be 'central' or 'dnet', got {normals!r}")
+    normals = dnet_surface_normals(points) if normals == 'dnet' else surface_normals(points)
     cos_angle = (normals * up).sum(dim=1, keepdim=True)
     # Orient each normal towards ``up`` (the cross product's sign depends on the pixel order).
-    aligned = cos_angle.abs() >= math.cos(math.radians(max_angle_deg))
+    aligned = cos_angle.abs() > math.cos(math.radians(max_angle_deg))
     below = (points * up).sum(dim=1, keepdim=True) < 0
     ground = aligned & below & (depth > 0)
     distance = (points * normals).sum(dim=1, keepdim=True).abs()

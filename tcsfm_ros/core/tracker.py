@@ -23,22 +23,22 @@ next one arrives, so PFT sees both neighbours, and output is one frame late.
 from collections import deque
 from dataclasses import dataclass, field
 import time
-from typing import Dict, Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Tuple
 
-import cv2
 import numpy as np
 import torch
 from torch import nn
 
 from tcsfm_ros.core import losses
-from tcsfm_ros.core.config import CameraConfig, Config, PFTMode, ScaleMode, WarpConventionName
-from tcsfm_ros.core.coupling import (combine_forward_inverse, forward_inverse_egomotion,
-                                     target_T_source_from_vector)
+from tcsfm_ros.core.config import CameraConfig, Config, PFTMode, ScaleMode
+from tcsfm_ros.core.coupling import (average_forward_inverse, forward_inverse_egomotion,
+                                     motion_from_vector)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
 from tcsfm_ros.core.networks.depth import disparity_to_depth, flip_post_process
 from tcsfm_ros.core.pft import DepthFineTuner
+from tcsfm_ros.core.preprocess import network_input, PreprocessError, to_tensor
 from tcsfm_ros.core.refine import refine_pose, RefineSettings
 from tcsfm_ros.core.scale import estimate_camera_height
 
@@ -56,6 +56,17 @@ def base_T_camera_matrix(camera: CameraConfig) -> np.ndarray:
 
 class TrackerError(ValueError):
     """An input the tracker cannot process; the message names what is wrong."""
+
+
+def _check_dtype(device: torch.device, dtype: torch.dtype) -> None:
+    """Raise :class:`TrackerError` when ``device`` cannot compute in ``dtype`` (MPS: float64)."""
+    try:
+        ones = torch.ones(2, 2, dtype=dtype, device=device)
+        ones.matmul(ones)
+    except (RuntimeError, TypeError) as error:
+        raise TrackerError(f'inference.dtype={str(dtype).replace("torch.", "")} is not '
+                           f'supported on device {device} ({error}); use '
+                           f'inference.dtype=float32 or another device') from None
 
 
 @dataclass
@@ -123,25 +134,37 @@ class _Frame:
 class Tracker:
     """Streaming monocular visual odometry with the coupled depth and egomotion networks."""
 
-    def __init__(self, config: Config, networks: Tuple[nn.Module, nn.Module], device='cpu'):
-        """Hold the networks (moved to ``device``, channels-last, eval) and start a trajectory."""
+    def __init__(self, config: Config, networks: Tuple[nn.Module, nn.Module], device='cpu',
+                 observer: Optional[Callable[[str, Dict[str, Any]], None]] = None):
+        """Hold the networks (moved to ``device`` and ``inference.dtype``, channels-last, eval).
+
+        ``observer``, when given, is called as ``observer(stage, values)`` with the tensors
+        of each stage of every frame (``'input'``: ``image`` [1,3,h,w], ``k``; ``'depth'``:
+        ``sigma``, ``depth`` [1,1,h,w] in network units; ``'scale'``: ``scale``, ``source``
+        and the ground estimate; ``'egomotion'``: ``forward``, ``inverse``
+        :class:`~tcsfm_ros.core.coupling.EgomotionEstimate`). It is for inspection
+        (conformance tests, debugging) and must not modify them.
+        """
         self.config = config
         self.device = torch.device(device)
+        self.dtype = torch.float64 if config.inference.dtype == 'float64' else torch.float32
+        _check_dtype(self.device, self.dtype)
+        self._observer = observer
         depth_network, egomotion_network = networks
         # channels_last: 1.3-1.5x faster depth + 4 passes on CPU (benchmarks/results.md).
-        self.depth_network = depth_network.to(self.device, memory_format=torch.channels_last)
+        self.depth_network = depth_network.to(self.device, self.dtype,
+                                              memory_format=torch.channels_last)
         self.depth_network.eval()
-        self.egomotion_network = egomotion_network.to(self.device,
+        self.egomotion_network = egomotion_network.to(self.device, self.dtype,
                                                       memory_format=torch.channels_last)
         self.egomotion_network.eval()
         model = config.model
         self._convention = WarpConvention(model.warp_convention.value)
-        self._plain_scaling = model.warp_convention is WarpConventionName.AUTHORS
         camera = config.camera
         base_R_camera = se3.rotation_from_rpy(*camera.base_T_camera_rpy)
         self.base_T_camera = base_T_camera_matrix(camera)
         # Up (base +z) seen from the camera: the expected ground normal.
-        self._up = base_R_camera.T[:, 2].float().to(self.device)
+        self._up = base_R_camera.T[:, 2].to(self.device, self.dtype)
         self._centred = config.egomotion.window == 'centred'
         self._refine = None
         if config.egomotion.refine == 'photometric':
@@ -166,33 +189,13 @@ class Tracker:
 
     # -- stages -------------------------------------------------------------------------
     def _preprocess(self, image: np.ndarray, intrinsics: Intrinsics):
-        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-            raise TrackerError(f'image must be a uint8 numpy array, got '
-                               f'{getattr(image, "dtype", type(image))}')
-        was_mono = image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)
-        if was_mono:
-            image = np.repeat(image.reshape(image.shape[0], image.shape[1], 1), 3, axis=2)
-        if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 2 or image.shape[1] < 2:
-            raise TrackerError(f'image must be HxW or HxWx3 with H, W >= 2, got {image.shape}')
-        height, width = image.shape[:2]
-        if (intrinsics.width, intrinsics.height) != (width, height):
-            raise TrackerError(f'intrinsics are for {intrinsics.width}x{intrinsics.height} but '
-                               f'the image is {width}x{height}')
-        model = self.config.model
-        if self.config.input.crop:
-            target_aspect = model.image_width / model.image_height
-            crop_w = min(width, int(round(height * target_aspect)))
-            crop_h = min(height, int(round(crop_w / target_aspect)))
-            left, top = (width - crop_w) // 2, (height - crop_h) // 2
-            image = image[top:top + crop_h, left:left + crop_w]
-            intrinsics = intrinsics.cropped(left, top, crop_w, crop_h)
-        resized = cv2.resize(image, (model.image_width, model.image_height),
-                             interpolation=cv2.INTER_AREA)
-        scale = intrinsics.scaled_plain if self._plain_scaling else intrinsics.scaled
-        net_intrinsics = scale(model.image_width, model.image_height)
-        tensor = torch.from_numpy(np.ascontiguousarray(resized)).to(self.device)
-        tensor = tensor.permute(2, 0, 1)[None].float() / 255.0
-        return tensor.contiguous(memory_format=torch.channels_last), net_intrinsics, was_mono
+        """Return ``([1,3,h,w]`` network input, its :class:`Intrinsics`, was_mono)."""
+        try:
+            prepared = network_input(image, intrinsics, self.config)
+        except PreprocessError as error:
+            raise TrackerError(str(error)) from None
+        return (to_tensor(prepared.image, self.device, self.dtype), prepared.intrinsics,
+                prepared.was_mono)
 
     def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
@@ -201,13 +204,18 @@ class Tracker:
         if cfg.mode is ScaleMode.FIXED:
             return cfg.fixed_scale, 'fixed'
         ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
-                                        cfg.min_ground_pixels)
+                                        cfg.min_ground_pixels, cfg.ground_normals)
+        self._observe('scale', ground=ground)
         if bool(ground.valid[0]):
             self._scales.append(cfg.camera_height_m / float(ground.height[0]))
             return float(np.median(self._scales)), 'camera_height'
         if self._scales:
             return float(np.median(self._scales)), 'camera_height_held'
         return unit, 'camera_height_unavailable'
+
+    def _observe(self, stage: str, **values):
+        if self._observer is not None:
+            self._observer(stage, values)
 
     def _grad_mode(self):
         """Return the autograd mode of a step: none at all unless PFT needs it.
@@ -263,8 +271,9 @@ class Tracker:
         timings = {}
         start = time.perf_counter()
         tensor, net_intrinsics, was_mono = self._preprocess(image, intrinsics)
-        k = net_intrinsics.batch_matrix(1, device=self.device)
+        k = net_intrinsics.batch_matrix(1, self.dtype, device=self.device)
         timings['preprocess'] = 1e3 * (time.perf_counter() - start)
+        self._observe('input', image=tensor, k=k)
         start = time.perf_counter()
         sigma = self.depth_network(tensor)
         if self.config.input.flip_post_process:
@@ -283,6 +292,7 @@ class Tracker:
             timings['pft'] = 1e3 * (time.perf_counter() - start)
         _, depth = disparity_to_depth(sigma, model.min_depth, model.max_depth)
         frame.sigma, frame.depth = sigma, depth
+        self._observe('depth', sigma=sigma, depth=depth)
 
         start = time.perf_counter()
         scale, scale_source = self._scale(depth, frame.k)
@@ -321,6 +331,7 @@ class Tracker:
             self.egomotion_network, frame.image, previous.image, depth, previous.depth,
             frame.k, self.config.egomotion.iterations, model.parameterisation,
             self._convention, final_warp=self._refine is None)
+        self._observe('egomotion', forward=forward, inverse=inverse)
         xi_forward, xi_inverse, refined = forward.xi, inverse.xi, {}
         if self._refine is not None:
             timings['egomotion'] = 1e3 * (time.perf_counter() - start)
@@ -345,10 +356,11 @@ class Tracker:
             error = losses.photometric_error(frame.image, forward.warp.image)
             quality = float(losses.masked_mean(error, forward.warp.valid))
             timings['egomotion'] = 1e3 * (time.perf_counter() - start)
+        ego = self.config.egomotion
         if average:
-            camera_T_previous = combine_forward_inverse(xi_forward, xi_inverse,
-                                                        model.parameterisation)[0]
+            camera_T_previous = average_forward_inverse(
+                xi_forward, xi_inverse, model.parameterisation, ego.average, ego.integration)[0]
         else:
-            camera_T_previous = target_T_source_from_vector(xi_forward,
-                                                            model.parameterisation)[0]
+            camera_T_previous = motion_from_vector(xi_forward, model.parameterisation,
+                                                   ego.integration)[0]
         return camera_T_previous, quality, refined

@@ -1,6 +1,7 @@
 """The replay itself: bag frames -> :meth:`FramePipeline.push` -> the writer -> the report."""
 
 import dataclasses
+import itertools
 from pathlib import Path
 import shutil
 import time
@@ -206,7 +207,10 @@ def run(reader: BagReader, out: Path, settings: ReplaySettings, tracker: Tracker
     feed = _Feed(FramePipeline(tracker, 'network', settings.path_max_length), writer)
     started = time.perf_counter()
     try:
-        stopped = _feed_all(reader, stream, topic, feed, settings.progress, started)
+        if settings.max_frames:
+            stream = itertools.islice(stream, settings.max_frames)
+        stopped = _feed_all(reader, stream, topic, feed, settings.progress, started,
+                            settings.max_frames)
     finally:
         writer.close()
     wall_s = time.perf_counter() - started
@@ -230,10 +234,13 @@ def run(reader: BagReader, out: Path, settings: ReplaySettings, tracker: Tracker
 
 
 def _feed_all(reader, stream, topic: str, feed: _Feed, progress: bool,
-              started: float) -> Optional[FrameError]:
+              started: float, max_frames: int = 0) -> Optional[FrameError]:
     """Feed every message (a progress bar with the rate); return the fatal error, if any."""
     from tqdm import tqdm
-    bar = tqdm(total=reader.message_count(topic), unit='frame', desc=f'replay {topic}',
+    total = reader.message_count(topic)
+    if max_frames and total is not None:
+        total = min(total, max_frames)
+    bar = tqdm(total=total, unit='frame', desc=f'replay {topic}',
                disable=not progress, dynamic_ncols=True)
     try:
         for item in stream:

@@ -86,6 +86,8 @@ class ReplaySettings:
         overrides: dotted config overrides (``{'egomotion.iterations': 1}``) on top.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
         progress: show a tqdm progress bar with the rate.
+        max_frames: stop after this many image messages (every output is written for them);
+            0 (default) reads the whole topic.
         path_max_length: poses kept in ``/path`` (the node's bound).
         preview_every: write a depth PNG every this many tracked frames (0: none).
         video: write ``depth.mp4``.
@@ -110,6 +112,7 @@ class ReplaySettings:
     overrides: Optional[Dict[str, Any]] = None
     device: str = 'auto'
     progress: bool = True
+    max_frames: int = 0
     path_max_length: int = PATH_MAX_LENGTH
     preview_every: int = 5
     video: bool = True
@@ -124,6 +127,9 @@ class ReplaySettings:
             raise ReplayError('give ground truth either as a poses file or as a bag topic')
         if (self.gt_parent is None) != (self.gt_child is None):
             raise ReplayError('a TF ground truth needs both gt_parent and gt_child')
+        if not isinstance(self.max_frames, int) or self.max_frames < 0:
+            raise ReplayError(f'max_frames must be an integer >= 0 (0: all), got '
+                              f'{self.max_frames!r}')
         if self.gt_frame not in ('camera', 'base'):
             raise ReplayError(f"gt_frame must be 'camera' or 'base', got {self.gt_frame!r}")
 
@@ -175,8 +181,9 @@ def node_config(checkpoint_config: Config, overrides: Optional[Dict[str, Any]] =
 def resolve_model(settings: ReplaySettings) -> Tuple[Any, Config, Optional[Path]]:
     """Return ``(networks, config, model path or None)`` for the settings.
 
-    A checkpoint (``model`` or the shipped one) gives :func:`node_config` of its config with
-    the overrides; injected networks come with their ``config`` (overrides on top).
+    A checkpoint (``model`` or the shipped one) gives its ``run_config`` (what the node runs:
+    :func:`node_config` for ours, the whole preset for the authors') with the overrides;
+    injected networks come with their ``config`` (overrides on top).
     """
     if settings.networks is not None:
         if settings.config is None:
@@ -187,5 +194,5 @@ def resolve_model(settings: ReplaySettings) -> Tuple[Any, Config, Optional[Path]
     if model_path is None:
         raise ReplayError(f'{no_model_message()}: pass --model PATH')
     checkpoint = load_checkpoint(model_path, settings.preset)
-    return checkpoint.networks('cpu'), node_config(checkpoint.config, settings.overrides), \
-        model_path
+    return checkpoint.networks('cpu'), checkpoint.run_config.with_overrides(
+        dict(settings.overrides or {})), model_path

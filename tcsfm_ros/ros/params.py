@@ -12,14 +12,14 @@ import dataclasses
 from dataclasses import dataclass
 import difflib
 import enum
-from typing import Any, Callable, Dict, Iterable, List
+from typing import Any, Callable, Dict, Iterable, List, Optional
 
 from tcsfm_ros.core.checkpoint import load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.session import LOST_QUALITY
 from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
-CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input')
+CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference')
 
 
 @dataclass(frozen=True)
@@ -87,10 +87,14 @@ def _ros_value(value):
     return value
 
 
-def default_parameters() -> Dict[str, Any]:
-    """Return every parameter name with its default (what ``declare_parameter`` gets)."""
+def default_parameters(config: Optional[Config] = None) -> Dict[str, Any]:
+    """Return every parameter name with its default (what ``declare_parameter`` gets).
+
+    The core sections' defaults are ``config``'s (the loaded model's config, so that the
+    authors' preset shows its own values; :class:`Config` defaults when None).
+    """
     defaults = {}
-    config = Config()
+    config = config or Config()
     for section in CORE_SECTIONS:
         values = getattr(config, section)
         for f in dataclasses.fields(values):
@@ -140,7 +144,7 @@ def load_model(params: NodeParameters, warn: Callable[[str], None],
                info: Callable[[str], None]):
     """Load ``model_path`` (the shipped model when unset, with a warning saying what it is).
 
-    Returns ``(networks on the CPU, the checkpoint's Config)``; raises :class:`ConfigError`
+    Returns ``(networks on the CPU, the checkpoint's run_config)``; raises :class:`ConfigError`
     (no model at all) or ``CheckpointError`` naming the file.
     """
     path = params.model_path
@@ -156,4 +160,4 @@ def load_model(params: NodeParameters, warn: Callable[[str], None],
              "or the authors' best_model.pt with model_preset:=authors_kitti")
     checkpoint = load_checkpoint(path, params.model_preset or None)
     info(f'model {path} ({checkpoint.metadata.get("source_format")})')
-    return checkpoint.networks('cpu'), checkpoint.config
+    return checkpoint.networks('cpu'), checkpoint.run_config

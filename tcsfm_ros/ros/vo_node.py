@@ -35,7 +35,7 @@ from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_values,
                                        PROBLEM_LOG_PERIOD_S, ProblemLog)
 from tcsfm_ros.ros.params import (build_config, build_node_parameters, default_parameters,
-                                  load_model, undeclared_warnings)
+                                  load_model, NODE_PARAMETER_NAMES, undeclared_warnings)
 from tcsfm_ros.ros.spinning import FrameWorker, run_until_signal
 
 try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
@@ -62,12 +62,17 @@ class VoNode(Node):
         (tests and embedding use this); otherwise the checkpoint provides both.
         """
         super().__init__('vo_node', **node_kwargs)
-        values = self._declare_parameters()
-        try:
+        defaults = default_parameters()
+        try:  # the node's own parameters first: they say which model to load
+            values = self._declare({n: defaults[n] for n in NODE_PARAMETER_NAMES})
             self.params = build_node_parameters(values)
             if networks is None:
                 networks, model_config = load_model(self.params, self.get_logger().warning,
                                                     self.get_logger().info)
+            # The core sections default to the model's own config (the authors' preset).
+            core = default_parameters(model_config or Config())
+            values = self._declare({n: v for n, v in core.items() if n not in values})
+            self._warn_undeclared(defaults)
             self.config = build_config(values, model_config or Config())
         except (ConfigError, CheckpointError) as error:
             raise StartupError(str(error)) from None
@@ -101,20 +106,21 @@ class VoNode(Node):
     _worker = property(lambda self: self._frames.thread)
 
     # -- start-up -----------------------------------------------------------------------
-    def _declare_parameters(self):
-        defaults = default_parameters()
+    def _declare(self, defaults):
         for name, value in defaults.items():
             try:
                 self.declare_parameter(name, value)
             except (InvalidParameterTypeException, InvalidParameterValueException) as error:
                 raise StartupError(f'{name}: {error} (the default is {value!r})') from None
+        return {name: self.get_parameter(name).value for name in defaults}
+
+    def _warn_undeclared(self, defaults):
         # rclpy keeps every override (-p, params files, parameter_overrides) in this
         # attribute (rclpy.node.Node); one never declared would be ignored silently.
         overrides = getattr(self, '_parameter_overrides', {})
         undeclared = [name for name in overrides if not self.has_parameter(name)]
         for line in undeclared_warnings(undeclared, defaults, self.get_name()):
             self.get_logger().warning(line)
-        return {name: self.get_parameter(name).value for name in defaults}
 
     def _create_interfaces(self):
         qos = RELIABLE_ALL if self.params.queue_mode == 'all' else qos_profile_sensor_data

@@ -279,7 +279,7 @@ def test_authors_checkpoint_with_preset(tmp_path, authors_file):
     assert 'exp_avg' in torch.load(path, weights_only=True)['optimizer']['state'][0]
     checkpoint = load_checkpoint(path, preset='authors_kitti')
     model = checkpoint.config.model
-    assert checkpoint.config == Config(model=ModelConfig.authors_kitti())
+    assert checkpoint.config == Config.authors_kitti()
     assert model.parameterisation is Parameterisation.EULER_ADDITIVE
     assert model.warp_convention is WarpConventionName.AUTHORS
     assert (model.min_depth, model.max_depth) == (0.06, 2.67)
