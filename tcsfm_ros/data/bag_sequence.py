@@ -270,7 +270,10 @@ class _SegmentBuilder:
         if (self.seen - 1) % self.stride:
             self.found.skipped += 1
             return None
-        network_image, network_k, was_mono = self.prepare(image, intrinsics)
+        try:
+            network_image, network_k, was_mono = self.prepare(image, intrinsics)
+        except ValueError as error:  # the tracker refuses it (PreprocessError)
+            return self.reject(item.index, f'frame rejected: {error}')
         if not self.current and self.found.segments:
             self.found.splits.append(self.reason)
         self.current.append(Frame(image=network_image, intrinsics=network_k, stamp_ns=stamp,
