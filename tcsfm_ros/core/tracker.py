@@ -12,8 +12,10 @@ One implementation serves the ROS node, bag replay, evaluation and benchmarks. P
    the (refined) depth; then, with ``egomotion.refine: photometric``, each direction's pose is
    refined photometrically (:mod:`tcsfm_ros.core.refine`, networks frozen, kept only where the
    photometric error fell); optionally averaged with the inverse direction;
-4. scale (network unit, camera height with a temporal median, or fixed) and integration:
-   ``odom_T_base`` per REP-105 (the odometry frame is the base frame at the first frame).
+4. scale (network unit, camera height with a temporal median, or fixed), the optional motion
+   prior of a ground vehicle on the metric motion (``motion.model``, :mod:`tcsfm_ros.core.
+   motion`), and integration: ``odom_T_base`` per REP-105 (the odometry frame is the base
+   frame at the first frame).
 
 The window is causal by default (the source precedes the target): a robot cannot wait for the
 next frame. ``egomotion.window: centred`` is the paper's window: a frame is finished when the
@@ -36,6 +38,7 @@ from tcsfm_ros.core.coupling import (average_forward_inverse, forward_inverse_eg
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
+from tcsfm_ros.core.motion import MotionPrior
 from tcsfm_ros.core.networks.depth import disparity_to_depth, flip_post_process
 from tcsfm_ros.core.pft import DepthFineTuner
 from tcsfm_ros.core.preprocess import network_input, PreprocessError, to_tensor
@@ -98,6 +101,15 @@ class Estimate:
         refine_error_after: the same with the pose in use after refinement (equals
             ``refine_error_before`` when every direction was discarded).
         refine_iterations: LM iterations run (all pyramid levels; 0 when it did not run).
+        motion_translation_change_deg: angle (deg) by which the motion prior
+            (``motion.model``, :mod:`tcsfm_ros.core.motion`) turned this frame's translation
+            (NaN with ``free`` and for the first frame).
+        motion_rotation_change_deg: angle (deg) of the rotation change the prior made.
+        motion_contradiction: the prior turned the translation by more than
+            ``motion.contradiction_deg`` on a step of at least ``motion.min_step_m`` (a
+            large sideways or backward component of the estimate).
+        motion_contradictions: such frames since the tracker (re)started.
+        motion_reverse: ``nonholonomic`` is moving backwards (``motion.allow_reverse``).
 
     """
 
@@ -117,6 +129,11 @@ class Estimate:
     refine_error_before: float = float('nan')
     refine_error_after: float = float('nan')
     refine_iterations: int = 0
+    motion_translation_change_deg: float = float('nan')
+    motion_rotation_change_deg: float = float('nan')
+    motion_contradiction: bool = False
+    motion_contradictions: int = 0
+    motion_reverse: bool = False
 
 
 @dataclass
@@ -140,8 +157,8 @@ class Tracker:
 
         ``observer``, when given, is called as ``observer(stage, values)`` with the tensors
         of each stage of every frame (``'input'``: ``image`` [1,3,h,w], ``k``; ``'depth'``:
-        ``sigma``, ``depth`` [1,1,h,w] in network units; ``'scale'``: ``scale``, ``source``
-        and the ground estimate; ``'egomotion'``: ``forward``, ``inverse``
+        ``sigma``, ``depth`` [1,1,h,w] in network units; ``'scale'``: ``ground``, the
+        :class:`~tcsfm_ros.core.scale.GroundEstimate` of ``scale.*`` (in every scale mode); ``'egomotion'``: ``forward``, ``inverse``
         :class:`~tcsfm_ros.core.coupling.EgomotionEstimate`). It is for inspection
         (conformance tests, debugging) and must not modify them.
         """
@@ -163,6 +180,7 @@ class Tracker:
         camera = config.camera
         base_R_camera = se3.rotation_from_rpy(*camera.base_T_camera_rpy)
         self.base_T_camera = base_T_camera_matrix(camera)
+        self._prior = MotionPrior(config.motion, self.base_T_camera)
         # Up (base +z) seen from the camera: the expected ground normal.
         self._up = base_R_camera.T[:, 2].to(self.device, self.dtype)
         self._centred = config.egomotion.window == 'centred'
@@ -183,6 +201,7 @@ class Tracker:
         self._odom_T_camera = self.base_T_camera.copy()
         self._scales = deque(maxlen=self.config.scale.filter_window)
         self._frames_seen = 0
+        self._prior.reset()
         self._processed = 0
         if getattr(self, '_fine_tuner', None) is not None:
             self._fine_tuner.reset()
@@ -199,13 +218,16 @@ class Tracker:
 
     def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
+        ground = None
+        if cfg.mode is ScaleMode.CAMERA_HEIGHT or self._observer is not None:
+            # An observer sees the ground estimate in every mode (computed for it alone).
+            ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
+                                            cfg.min_ground_pixels, cfg.ground_normals)
+            self._observe('scale', ground=ground)
         if cfg.mode is ScaleMode.NETWORK:
             return unit, 'network'
         if cfg.mode is ScaleMode.FIXED:
             return cfg.fixed_scale, 'fixed'
-        ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
-                                        cfg.min_ground_pixels, cfg.ground_normals)
-        self._observe('scale', ground=ground)
         if bool(ground.valid[0]):
             self._scales.append(cfg.camera_height_m / float(ground.height[0]))
             return float(np.median(self._scales)), 'camera_height'
@@ -299,12 +321,15 @@ class Tracker:
         timings['scale'] = 1e3 * (time.perf_counter() - start)
 
         previous_T_camera = np.eye(4)
-        quality, refined = float('nan'), {}
+        quality, refined, motion = float('nan'), {}, {}
         if previous is not None:
             camera_T_previous, quality, refined = self._motion(frame, previous, depth, timings)
             camera_T_previous = camera_T_previous.double().cpu()
             camera_T_previous[:3, 3] *= scale
             previous_T_camera = se3.inverse(camera_T_previous).numpy()
+            # The motion prior (motion.model) acts on the final metric motion, after PFT
+            # and the refinement, before the integration; free returns it unchanged.
+            previous_T_camera, motion = self._prior.apply(previous_T_camera)
         self._odom_T_camera = self._odom_T_camera @ previous_T_camera
         self._previous = frame
         odom_T_base = self._odom_T_camera @ np.linalg.inv(self.base_T_camera)
@@ -313,7 +338,7 @@ class Tracker:
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
             depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=frame.intrinsics,
             scale=scale, scale_source=scale_source, quality=quality,
-            was_mono=frame.was_mono, timings_ms=timings, **refined)
+            was_mono=frame.was_mono, timings_ms=timings, **refined, **motion)
         self._processed += 1
         return estimate
 

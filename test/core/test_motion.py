@@ -7,16 +7,24 @@ length s its heading turns yaw = s / r and it ends at ``(r sin(yaw), r (1 - cos(
 """
 
 import math
+from pathlib import Path
+import sys
 
 import numpy as np
 import pytest
+import torch
 
-from tcsfm_ros.core.config import CameraConfig, Config, ConfigError
+from tcsfm_ros.core.config import (CameraConfig, Config, ConfigError, EgomotionConfig,
+                                   ModelConfig, Parameterisation, ScaleConfig)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.motion import (arc_direction, base_motion, camera_motion, MotionConfig,
                                    MotionModel, MotionPrior, nonholonomic_motion,
                                    planar_motion, rpy_from_rotation)
-from tcsfm_ros.core.tracker import base_T_camera_matrix
+from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
+                    render_sequence, WIDTH)
 
 LEVEL = base_T_camera_matrix(CameraConfig())
 
@@ -214,3 +222,56 @@ def test_config_section_defaults_overrides_and_named_errors():
             config.with_overrides({f'motion.{name}': value})
     with pytest.raises(ValueError, match='direction'):
         nonholonomic_motion(np.eye(4), 0.0, 0.0, direction=0)
+
+
+def _track(images, depths, poses, model):
+    """Run the tracker (oracle networks reporting ``poses``' motion) with ``motion.model``."""
+    net = ModelConfig(image_height=HEIGHT, image_width=WIDTH, min_depth=MIN_DEPTH,
+                      max_depth=MAX_DEPTH)
+    config = Config(model=net, egomotion=EgomotionConfig(iterations=2),
+                    scale=ScaleConfig(mode='network'), motion=MotionConfig(model=model))
+    tracker = Tracker(config, oracle_networks(images, depths, poses, Parameterisation.SE3_EXP))
+    return tracker, [tracker.track(1_000_000 * (i + 1), image, INTRINSICS)
+                     for i, image in enumerate(images)]
+
+
+@pytest.fixture(scope='module')
+def drive():
+    return render_sequence(frames=5)
+
+
+def test_the_tracker_keeps_an_exact_arc_and_puts_a_slipping_one_on_it(drive):
+    images, depths, poses = drive  # 1 m per frame on a left arc (a constant SE(3) twist)
+    _, free = _track(images, depths, poses, 'free')
+    _, kept = _track(images, depths, poses, 'nonholonomic')
+    for a, b in zip(free, kept):
+        assert np.allclose(a.odom_T_camera, b.odom_T_camera, atol=1e-5)
+        assert not b.motion_contradiction
+    assert math.isnan(free[-1].motion_translation_change_deg)
+    assert kept[-1].motion_translation_change_deg < 0.01 and kept[-1].motion_contradictions == 0
+    # The oracle now reports every step with 0.8 m of sideways slip (optical x = right).
+    slip = se3.from_rotation_translation(torch.eye(3, dtype=torch.float64),
+                                         torch.tensor([0.8, 0.0, 0.0], dtype=torch.float64))
+    slipping = [poses[0]]
+    for previous, current in zip(poses[:-1], poses[1:]):
+        slipping.append(slipping[-1] @ se3.inverse(previous) @ current @ slip)
+    tracker, free = _track(images, depths, slipping, 'free')
+    _, fixed = _track(images, depths, slipping, 'nonholonomic')
+    for index in range(1, len(images)):
+        estimated = base_motion(free[index].previous_T_camera, tracker.base_T_camera)
+        corrected = base_motion(fixed[index].previous_T_camera, tracker.base_T_camera)
+        assert estimated[1, 3] < -0.7  # sliding right in the base frame
+        yaw = rpy_from_rotation(estimated[:3, :3])[2]
+        assert yaw == pytest.approx(0.02, abs=1e-4)
+        assert np.allclose(corrected[:3, :3], estimated[:3, :3], atol=1e-6)
+        assert np.allclose(corrected[:2, 3], np.linalg.norm(estimated[:2, 3])
+                           * arc_direction(yaw), atol=1e-5)
+        assert fixed[index].motion_contradiction
+        # The estimate: the arc's chord, then 0.8 m to the right of the new heading.
+        chord = float(np.linalg.norm(poses[1][:3, 3].numpy()))
+        expected = chord * arc_direction(yaw) + 0.8 * np.array([math.sin(yaw), -math.cos(yaw)])
+        assert np.allclose(estimated[:2, 3], expected, atol=1e-5)
+        off_arc = math.degrees(math.acos(np.dot(expected, arc_direction(yaw))
+                                         / np.linalg.norm(expected)))
+        assert fixed[index].motion_translation_change_deg == pytest.approx(off_arc, abs=0.01)
+    assert fixed[-1].motion_contradictions == len(images) - 1
