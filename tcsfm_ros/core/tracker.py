@@ -158,7 +158,8 @@ class Tracker:
         ``observer``, when given, is called as ``observer(stage, values)`` with the tensors
         of each stage of every frame (``'input'``: ``image`` [1,3,h,w], ``k``; ``'depth'``:
         ``sigma``, ``depth`` [1,1,h,w] in network units; ``'scale'``: ``ground``, the
-        :class:`~tcsfm_ros.core.scale.GroundEstimate` of ``scale.*`` (in every scale mode); ``'egomotion'``: ``forward``, ``inverse``
+        :class:`~tcsfm_ros.core.scale.GroundEstimate` of ``scale.*``, in every scale mode;
+        ``'egomotion'``: ``forward``, ``inverse``
         :class:`~tcsfm_ros.core.coupling.EgomotionEstimate`). It is for inspection
         (conformance tests, debugging) and must not modify them.
         """
