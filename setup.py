@@ -49,6 +49,10 @@ setup(
             'ros-diagnostic-msgs',
             'ros-rmw-fastrtps-cpp',
         ],
+        # Inference backends of inference.backend (tcsfm_ros/core/backends.py); torch.onnx's
+        # exporter needs the onnx package.
+        'onnx': ['onnx', 'onnxruntime'],
+        'openvino': ['onnx', 'openvino'],
         'dev': [
             'pytest',
             'ament-lint-flake8',

@@ -65,3 +65,6 @@
       intrinsics_scaling: model # model | pixel_centre | plain (the authors')
     inference:
       dtype: float32            # float32 | float64 (conformance, debugging; slower)
+      backend: torch            # torch | onnxruntime | openvino (extras '.[onnx]', '.[openvino]'; CPU float32)
+      threads: 0                # intra-op threads of every backend; 0 = the cores this process may use
+      inter_op_threads: 1       # inter-op pool (1: the forwards are one chain of operators)

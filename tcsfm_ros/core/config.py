@@ -371,15 +371,28 @@ class InferenceConfig:
     Attributes:
         dtype: ``float32`` (default) or ``float64`` (conformance checks and debugging:
             networks, images and geometry in double precision, several times slower).
+        backend: ``torch``, ``onnxruntime`` or ``openvino`` runs the network forwards
+            (:mod:`tcsfm_ros.core.backends`; extras, CPU float32; PFT's depth stays in torch).
+        threads, inter_op_threads: intra-op and inter-op pools of every backend, set once at
+            start-up (:mod:`tcsfm_ros.core.threads`); threads 0 = the cores the process may use.
 
     """
 
     dtype: str = 'float32'
+    backend: str = 'torch'
+    threads: int = 0
+    inter_op_threads: int = 1
 
     def __post_init__(self):
         """Validate every field."""
         _require(self.dtype in ('float32', 'float64'), 'inference', 'dtype',
                  "must be 'float32' or 'float64'", self.dtype)
+        _require(self.backend in ('torch', 'onnxruntime', 'openvino'), 'inference', 'backend',
+                 "must be 'torch', 'onnxruntime' or 'openvino'", self.backend)
+        for name in ('threads', 'inter_op_threads'):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1024,
+                     'inference', name, 'must be an integer in 0..1024 (0 = automatic)', value)
 
 
 @dataclass(frozen=True)

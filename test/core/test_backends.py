@@ -1,0 +1,175 @@
+"""Inference backends and thread settings (:mod:`tcsfm_ros.core.backends`, ``core.threads``).
+
+Numerics on the golden fill-B weights of ``shared/reference`` (the authors' architecture) and
+on the shipped model (ours): each backend gives the depth of torch within 1e-4 relative and the
+4-pass forward/inverse pose within 1e-5, and the 4-pass pose still meets the golden numbers of
+the authors' code. The thread settings are read back from torch and from the runtimes.
+"""
+
+import importlib.util
+from pathlib import Path
+import sys
+
+import pytest
+import torch
+
+from tcsfm_ros.core import threads as threads_module
+from tcsfm_ros.core.backends import (BackendError, network_runner, require_backend,
+                                     runner_settings)
+from tcsfm_ros.core.checkpoint import load_checkpoint
+from tcsfm_ros.core.config import Parameterisation
+from tcsfm_ros.core.coupling import forward_inverse_egomotion
+from tcsfm_ros.core.geometry.warp import WarpConvention
+from tcsfm_ros.core.networks.depth import DepthNetwork, disparity_to_depth
+from tcsfm_ros.core.networks.egomotion import EgomotionNetwork
+from tcsfm_ros.core.threads import (apply_torch_threads, available_cores, cgroup_cpu_limit,
+                                    prefer_passive_waiting, ThreadSettings)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reference import fill_b_state_dict, load_json, reference_images  # noqa: E402,I100
+
+SHIPPED = Path(__file__).resolve().parents[2] / 'models' / 'tcsfm_synthetic.pt'
+RUNTIMES = [pytest.param(name, marks=pytest.mark.skipif(
+    importlib.util.find_spec(name) is None or importlib.util.find_spec('onnx') is None,
+    reason=f'the optional extra of {name} is not installed')) for name in ('onnxruntime',
+                                                                           'openvino')]
+ONE_THREAD = ThreadSettings(1, 1)
+
+
+def _fill_b():
+    layout = load_json('tcsfm_checkpoint_layout.json')['networks']
+    depth, pose = DepthNetwork(), EgomotionNetwork()
+    depth.load_state_dict(fill_b_state_dict(layout['depth']['state_dict']))
+    pose.load_state_dict(fill_b_state_dict(layout['pose']['state_dict']))
+    return depth.eval(), pose.eval(), Parameterisation.EULER_ADDITIVE, WarpConvention.AUTHORS
+
+
+def _shipped():
+    checkpoint = load_checkpoint(SHIPPED)
+    depth, pose = checkpoint.networks()
+    model = checkpoint.config.model
+    return (depth, pose, model.parameterisation, WarpConvention(model.warp_convention.value),
+            (model.image_height, model.image_width), (model.min_depth, model.max_depth))
+
+
+def _compare(depth_net, pose_net, parameterisation, convention, size, k, backend, bounds):
+    target, source = reference_images(*size, torch.float32)
+    depth_fn = network_runner(depth_net, backend, target, 'depth', ONE_THREAD)
+    stacked = torch.zeros(2, 6, *size)
+    pose_fn = network_runner(pose_net, backend, stacked, 'egomotion', ONE_THREAD)
+    out = {}
+    with torch.inference_mode():
+        for name, depth_call, pose_call in (('torch', depth_net, pose_net),
+                                            (backend, depth_fn, pose_fn)):
+            sigma_t, sigma_s = depth_call(target), depth_call(source)
+            depth_t = disparity_to_depth(sigma_t, *bounds)[1]
+            depth_s = disparity_to_depth(sigma_s, *bounds)[1]
+            forward, inverse = forward_inverse_egomotion(
+                pose_call, target, source, depth_t, depth_s, k, 4, parameterisation,
+                convention, final_warp=False)
+            out[name] = (torch.cat([sigma_t, sigma_s]), forward.xi, inverse.xi)
+    reference, other = out['torch'], out[backend]
+    relative = ((other[0] - reference[0]).abs() / reference[0].abs()).max().item()
+    assert relative <= 1e-4, f'{backend} depth differs from torch by {relative:.3g} relative'
+    for index in (1, 2):
+        error = (other[index] - reference[index]).abs().max().item()
+        assert error <= 1e-5, f'{backend} 4-pass pose differs from torch by {error:.3g}'
+    return other
+
+
+@pytest.mark.parametrize('backend', RUNTIMES)
+def test_golden_fill_b_same_as_torch_and_golden(backend):
+    golden = load_json('tcsfm_golden_outputs.json')
+    size, key = (64, 192), 'fillB_64x192'
+    k = torch.tensor(golden['inputs']['sizes']['64x192']['K'], dtype=torch.float32)[None]
+    depth_net, pose_net, parameterisation, convention = _fill_b()
+    # The golden depth comes from the golden sigmoid: the real head, in the golden units.
+    target, source = reference_images(*size, torch.float32)
+    runner = network_runner(depth_net, backend, target, 'depth', ONE_THREAD)
+    with torch.inference_mode():
+        sigma = runner(target)
+    case, tolerances = golden['cases'][key], golden['tolerances'][key]
+    expected = case['depth_network']['sigmoid_disp_target']['stats']['mean']
+    assert abs(sigma.double().mean().item() - expected) < 1e-5
+    _, forward_xi, _ = _compare(depth_net, pose_net, parameterisation, convention, size, k,
+                                backend, (0.06, 2.67))
+    group = 'iterative: accumulated xi after 4 iterations'
+    tol = tolerances[group]['recommended_abs_tolerance_float32']
+    error = (forward_xi[0].double() - torch.tensor(
+        case['iterative_egomotion']['iterations_4']['xi_fwd_accumulated'],
+        dtype=torch.float64)).abs().max().item()
+    assert error <= tol, f'{backend}: 4-pass xi off the golden by {error:.3g} > {tol:.3g}'
+
+
+@pytest.mark.parametrize('backend', RUNTIMES)
+def test_shipped_model_same_as_torch(backend):
+    depth_net, pose_net, parameterisation, convention, size, bounds = _shipped()
+    k = torch.tensor([[[0.6 * size[1], 0.0, size[1] / 2], [0.0, 0.6 * size[1], size[0] / 2],
+                       [0.0, 0.0, 1.0]]])
+    _compare(depth_net, pose_net, parameterisation, convention, size, k, backend, bounds)
+
+
+@pytest.mark.parametrize('backend', RUNTIMES)
+def test_runtime_thread_settings_read_back(backend):
+    net = EgomotionNetwork(channels=(8,) * 7, groups=4).eval()
+    runner = network_runner(net, backend, torch.zeros(2, 6, 64, 64), 'egomotion',
+                            ThreadSettings(2, 1))
+    runner(torch.rand(2, 6, 64, 64))
+    read = runner.settings()
+    assert read['intra_op'] == 2 and read['inter_op'] == 1
+    if backend == 'onnxruntime':
+        assert read['intra_op_allow_spinning'] == '0' == read['inter_op_allow_spinning']
+    else:
+        assert read['cpu_pinning'] is False and read['streams'] == 1
+        assert 'f32' in read['precision'] or 'float32' in read['precision']
+
+
+def test_missing_extra_is_one_clear_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, 'onnxruntime', None)  # import fails as if absent
+    with pytest.raises(BackendError, match=r"onnxruntime needs the optional extra 'onnx': "
+                                           r"pip install 'tcsfm_ros\[onnx\]'"):
+        require_backend('onnxruntime')
+    monkeypatch.setitem(sys.modules, 'openvino', None)
+    with pytest.raises(BackendError, match=r"pip install 'tcsfm_ros\[openvino\]'"):
+        network_runner(DepthNetwork(8), 'openvino', torch.zeros(1, 3, 32, 32), 'depth',
+                       ONE_THREAD)
+    with pytest.raises(BackendError, match="'tensorrt' is not one of torch, onnxruntime"):
+        require_backend('tensorrt')
+
+
+def test_torch_backend_is_the_network_and_threads_read_back():
+    net = DepthNetwork(8).eval()
+    assert network_runner(net, 'torch', torch.zeros(1, 3, 32, 32), 'depth', ONE_THREAD) is net
+    before = (torch.get_num_threads(), torch.get_num_interop_threads())
+    try:
+        read = apply_torch_threads(ThreadSettings(1, before[1]))
+        assert read['intra_op'] == 1 == torch.get_num_threads()
+        assert read['inter_op'] == before[1] and read['inter_op_note'] == ''
+        assert runner_settings(net)['intra_op'] == 1
+    finally:
+        torch.set_num_threads(before[0])
+
+
+def test_thread_defaults_are_measured(tmp_path, monkeypatch):
+    import os
+    assert available_cores() <= len(os.sched_getaffinity(0))
+    resolved = ThreadSettings.resolve(0, 1)
+    assert resolved.intra_op == available_cores() and resolved.source.startswith('automatic')
+    assert ThreadSettings.resolve(3, 2) == ThreadSettings(3, 2)
+    with pytest.raises(ValueError, match='inference.threads'):
+        ThreadSettings.resolve(-1)
+    quota = tmp_path / 'cpu.max'
+    quota.write_text('150000 100000\n')
+    assert cgroup_cpu_limit(str(quota)) == 1.5
+    quota.write_text('max 100000\n')
+    assert cgroup_cpu_limit(str(quota)) is None
+    monkeypatch.setattr(threads_module, 'cgroup_cpu_limit', lambda: 0.5)
+    assert available_cores() == 1
+
+
+def test_passive_waiting_keeps_a_users_choice():
+    environ = {}
+    prefer_passive_waiting(environ)
+    assert environ['OMP_WAIT_POLICY'] == 'PASSIVE'
+    environ = {'OMP_WAIT_POLICY': 'ACTIVE'}
+    assert prefer_passive_waiting(environ) is False and environ['OMP_WAIT_POLICY'] == 'ACTIVE'
