@@ -5,6 +5,12 @@ SHA-256 of the fully resolved :class:`~tcsfm_ros.data.synthetic.SyntheticConfig`
 route, so a change to the settings *or* to the synthetic world's defaults changes the hash that
 model cards record. Routes are rendered once into the KITTI odometry layout
 (:func:`render_heldout`) and read back with the KITTI loader.
+
+A set may also give some routes world settings of their own (``routes: {seed: {field: value}}``,
+any :class:`~tcsfm_ros.data.synthetic.SyntheticConfig` field, ``town:`` a mapping of
+:class:`~tcsfm_ros.data.synthetic.TownConfig` fields), as ``config/heldout_wide.yaml`` does to
+span the widened world's speeds, mountings and lenses; its hash then covers every route's
+resolved config. Each route's folder also holds its ``base_T_camera.txt`` (the mounting).
 """
 
 import dataclasses
@@ -18,14 +24,16 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 import yaml
 
-from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
-from tcsfm_ros.data.synthetic.kitti import write_kitti_odometry
+from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence, TownConfig
+from tcsfm_ros.data.synthetic.kitti import MOUNTING_FILE, write_base_T_camera, write_kitti_odometry
 
 PathLike = Union[str, Path]
 DEFAULT_FILE = Path(__file__).resolve().parents[2] / 'config' / 'heldout_synthetic.yaml'
 _KEYS = ('seeds', 'frames', 'width', 'height', 'moving_objects')
+_OPTIONAL_KEYS = ('routes',)
 #: SyntheticConfig fields added after the held-out set was frozen, with their defaults.
-_ADDED_AFTER_FREEZE = {'tall_vehicle_share': 0.0}
+_ADDED_AFTER_FREEZE = {'tall_vehicle_share': 0.0, 'speed_factor': 1.0, 'frame_rate_hz': None,
+                       'pitch_deg': 0.0, 'roll_deg': 0.0, 'hfov_deg': None}
 
 
 @dataclass(frozen=True)
@@ -37,29 +45,75 @@ class HeldoutSet:
     width: int
     height: int
     moving_objects: int
+    routes: Tuple[Tuple[int, str], ...] = ()
 
-    def synthetic_config(self) -> SyntheticConfig:
-        """Return the world config every route is rendered with."""
-        return SyntheticConfig(frames=self.frames, width=self.width, height=self.height,
-                               moving_objects=self.moving_objects)
+    def synthetic_config(self, seed: Optional[int] = None) -> SyntheticConfig:
+        """Return the world config of route ``seed`` (None: the set's common config)."""
+        common = SyntheticConfig(frames=self.frames, width=self.width, height=self.height,
+                                 moving_objects=self.moving_objects)
+        settings = dict(self.routes).get(seed)
+        if settings is None:
+            return common
+        settings = {k: tuple(v) if isinstance(v, list) else v
+                    for k, v in json.loads(settings).items()}
+        town = settings.pop('town', None)
+        if town is not None:
+            settings['town'] = TownConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                             for k, v in town.items()})
+        return dataclasses.replace(common, **settings)
+
+    def route_frames(self, seed: int) -> int:
+        """Return how many frames route ``seed`` has."""
+        return self.synthetic_config(seed).frames
 
     def sequence(self, seed: int) -> SyntheticSequence:
         """Return the route of ``seed`` (one of :attr:`seeds`)."""
         if seed not in self.seeds:
             raise ValueError(f'seed {seed} is not in the held-out set {list(self.seeds)}')
-        return SyntheticSequence(seed, self.synthetic_config())
+        return SyntheticSequence(seed, self.synthetic_config(seed))
 
     def config_hash(self) -> str:
         """Return the SHA-256 (hex) of the resolved world config of every route."""
-        world = dataclasses.asdict(self.synthetic_config())
-        # Fields added to the world after this set was frozen are left out at their defaults
-        # (which render the same scenes as before they existed), so the frozen hash stands.
-        for name, default in _ADDED_AFTER_FREEZE.items():
-            if world.get(name) == default:
-                del world[name]
-        resolved = {'seeds': list(self.seeds), 'world': world}
+        resolved = {'seeds': list(self.seeds), 'world': _resolved(self.synthetic_config())}
+        if self.routes:
+            resolved['routes'] = {str(seed): _resolved(self.synthetic_config(seed))
+                                  for seed in self.seeds}
         text = json.dumps(resolved, sort_keys=True, separators=(',', ':'))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _resolved(config: SyntheticConfig) -> dict:
+    """Return ``config`` as a plain mapping for the hash.
+
+    Fields added to the world after the first set was frozen are left out at their defaults
+    (which render the same scenes as before they existed), so a frozen hash stands.
+    """
+    world = dataclasses.asdict(config)
+    for name, default in _ADDED_AFTER_FREEZE.items():
+        if world.get(name) == default:
+            del world[name]
+    return world
+
+
+def _route_settings(path: Path, routes, seeds) -> Tuple[Tuple[int, str], ...]:
+    """Validate the ``routes`` mapping (seed -> SyntheticConfig fields); return it frozen."""
+    if not isinstance(routes, dict) or not all(isinstance(k, int) for k in routes):
+        raise ValueError(f'{path}: routes must map seeds to world settings, got {routes!r}')
+    fields = {f.name for f in dataclasses.fields(SyntheticConfig)} - {'width', 'height'}
+    out = []
+    for seed, settings in sorted(routes.items()):
+        if seed not in seeds:
+            raise ValueError(f'{path}: routes.{seed}: not one of the seeds {list(seeds)}')
+        if not isinstance(settings, dict) or set(settings) - fields:
+            raise ValueError(f'{path}: routes.{seed}: unknown world settings '
+                             f'{sorted(set(settings or {}) - fields)}; known: {sorted(fields)}')
+        text = json.dumps(settings, sort_keys=True)
+        try:
+            HeldoutSet(tuple(seeds), 1, 8, 8, 0, ((seed, text),)).synthetic_config(seed)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f'{path}: routes.{seed}: {error}') from None
+        out.append((seed, text))
+    return tuple(out)
 
 
 def load_heldout(path: Optional[PathLike] = None) -> HeldoutSet:
@@ -73,7 +127,7 @@ def load_heldout(path: Optional[PathLike] = None) -> HeldoutSet:
     data = yaml.safe_load(path.read_text())
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping of {", ".join(_KEYS)}')
-    unknown = sorted(set(data) - set(_KEYS))
+    unknown = sorted(set(data) - set(_KEYS) - set(_OPTIONAL_KEYS))
     missing = [key for key in _KEYS if key not in data]
     if unknown or missing:
         raise ValueError(f'{path}: unknown keys {unknown}, missing keys {missing}')
@@ -84,8 +138,9 @@ def load_heldout(path: Optional[PathLike] = None) -> HeldoutSet:
     for key in _KEYS[1:]:
         if not isinstance(data[key], int) or data[key] < 0:
             raise ValueError(f'{path}: {key} must be an integer >= 0, got {data[key]!r}')
+    routes = _route_settings(path, data['routes'], seeds) if 'routes' in data else ()
     return HeldoutSet(tuple(seeds), data['frames'], data['width'], data['height'],
-                      data['moving_objects'])
+                      data['moving_objects'], routes)
 
 
 @dataclass(frozen=True)
@@ -155,9 +210,11 @@ def render_heldout(heldout: HeldoutSet, root: PathLike, progress=None) -> Dict[i
         stamp = folder / 'heldout.json'
         expected = {'seed': seed, 'config_hash': heldout.config_hash()}
         done = (stamp.exists() and json.loads(stamp.read_text()) == expected
-                and len(list((folder / 'image_2').glob('*.png'))) == heldout.frames)
+                and len(list((folder / 'image_2').glob('*.png'))) == heldout.route_frames(seed))
         if not done:
             write_kitti_odometry(heldout.sequence(seed), root, seq_id=seed, progress=progress)
             stamp.write_text(json.dumps(expected))
+        elif not (folder / MOUNTING_FILE).is_file():  # rendered before the file existed
+            write_base_T_camera(folder, heldout.sequence(seed).base_T_camera)
         folders[seed] = folder
     return folders

@@ -39,12 +39,13 @@ class SyntheticSource(FrameSource):
     has_depth = True
 
     def __init__(self, seed: int, frames: int, width: int, height: int,
-                 moving_objects: int = 0, tall_vehicle_share: float = 0.0):
+                 moving_objects: int = 0, tall_vehicle_share: float = 0.0,
+                 ranges: Optional[Dict[str, object]] = None):
         from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
         self.seed = int(seed)
         self.sequence = SyntheticSequence(self.seed, SyntheticConfig(
             frames=frames, width=width, height=height, moving_objects=moving_objects,
-            tall_vehicle_share=tall_vehicle_share))
+            tall_vehicle_share=tall_vehicle_share, **(ranges or {})))
         self._cache: Dict[int, Frame] = {}
 
     def __len__(self) -> int:
@@ -90,7 +91,7 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
             frames = data.frames if not data.max_frames else min(data.frames, data.max_frames)
             source = SyntheticSource(int(sequence), frames, model.image_width,
                                      model.image_height, data.moving_objects,
-                                     data.tall_vehicle_share)
+                                     data.tall_vehicle_share, synthetic_ranges(data))
         elif data.source == 'kitti_odometry':
             from tcsfm_ros.data.kitti import KittiOdometrySequence
             _require_root(data)
@@ -107,6 +108,12 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
     if data.max_frames and len(source) > data.max_frames:
         source = _FirstFrames(source, data.max_frames)
     return source
+
+
+def synthetic_ranges(data: DataSettings) -> Dict[str, object]:
+    """Return the synthetic world's range settings of ``data`` (``SyntheticConfig`` fields)."""
+    from tcsfm_ros.data.synthetic.mounting import RANGE_FIELDS
+    return {name: getattr(data, name) for name in RANGE_FIELDS}
 
 
 def _require_root(data: DataSettings) -> None:

@@ -1,6 +1,7 @@
 """The frozen held-out synthetic set: its hash, its route properties, turn counting, rendering."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +74,49 @@ def test_render_once_then_reuse(tmp_path):
     assert images[0].stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match='not in the held-out set'):
         heldout.sequence(8)
+
+
+# The widened world's held-out set (config/heldout_wide.yaml, issue 24), frozen before any
+# training on the widened world; recorded in models/MODEL_CARD.md.
+WIDE_FILE = Path(__file__).resolve().parents[2] / 'config' / 'heldout_wide.yaml'
+WIDE_FROZEN_HASH = '2d81bceba66a5cc39dc691bb89656cf435969f4a3f456b86830229bbefd74ef8'
+
+
+def test_the_wide_held_out_set_is_frozen_and_spans_the_new_ranges():
+    heldout = load_heldout(WIDE_FILE)
+    assert heldout.config_hash() == WIDE_FROZEN_HASH
+    assert not set(heldout.seeds) & set(range(32)) and 100 not in heldout.seeds
+    assert not set(heldout.seeds) & set(load_heldout().seeds)
+    routes = {seed: heldout.sequence(seed) for seed in heldout.seeds}
+    per_frame = {seed: summarise(seq).length_m / len(seq) for seed, seq in routes.items()}
+    # A few routes at highway speed (KITTI 01 drives ~2.5 m per frame).
+    assert sum(speed >= 2.5 for speed in per_frame.values()) >= 2
+    assert max(seq.speed.max() for seq in routes.values()) >= 3.0
+    # A slow, low robot camera.
+    assert any(seq.mounting.camera_height_m <= 0.5 and per_frame[seed] < 0.2
+               for seed, seq in routes.items())
+    # A pitched wide lens.
+    assert any(seq.mounting.pitch_rad <= math.radians(-10) and seq.intrinsics.fx
+               <= 0.5 * seq.intrinsics.width / math.tan(math.radians(50))
+               for seq in routes.values())
+    # Every route is long enough for the devkit's 100 m segments.
+    assert min(summarise(seq).length_m for seq in routes.values()) >= 110.0
+
+
+def test_route_settings_are_checked_naming_the_route(tmp_path):
+    path = tmp_path / 'h.yaml'
+    base = 'seeds: [5]\nframes: 3\nwidth: 8\nheight: 8\nmoving_objects: 0\n'
+    path.write_text(base + 'routes: {5: {pitch_deg: [5, -15]}}\n')
+    with pytest.raises(ValueError, match=r'routes\.5: pitch_deg'):
+        load_heldout(path)
+    path.write_text(base + 'routes: {6: {pitch_deg: 1.0}}\n')
+    with pytest.raises(ValueError, match='routes.6: not one of the seeds'):
+        load_heldout(path)
+    path.write_text(base + 'routes: {5: {lens: 1.0}}\n')
+    with pytest.raises(ValueError, match='unknown world settings'):
+        load_heldout(path)
+    path.write_text(base + 'routes: {5: {camera_height_m: 0.4, town: {turn_deg: [5.0, 9.0]}}}\n')
+    heldout = load_heldout(path)
+    assert heldout.synthetic_config(5).camera_height_m == 0.4
+    assert heldout.synthetic_config(5).town.turn_deg == (5.0, 9.0)
+    assert heldout.synthetic_config().camera_height_m == 1.65

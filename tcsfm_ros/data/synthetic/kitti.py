@@ -6,6 +6,7 @@ Layout under ``root``::
     sequences/NN/depth_2/000000.png ...  depth, uint16 PNG, metres x 256, 0 = invalid
     sequences/NN/calib.txt               P0: .. P3: (3 x 4 row-major, KITTI format)
     sequences/NN/times.txt               one time stamp (s) per frame
+    sequences/NN/base_T_camera.txt       12 numbers: the top 3 x 4 of base_T_camera (m)
     poses/NN.txt                         12 numbers per frame: the top 3 x 4 of world_T_camera
 
 Poses are ``world_T_camera`` (camera optical frame to the world frame, the first camera's
@@ -14,6 +15,9 @@ optical frame, so the first row is the identity), as KITTI's ground truth. In ``
 ``image_2``, KITTI's left colour camera, and ``P0`` is what odometry loaders read); ``P1`` and
 ``P3`` are ``K [I | (-0.54 m, 0, 0)]``, a right camera on KITTI's 0.54 m stereo baseline, which
 is *not* rendered. There is no ``Tr`` (velodyne) line: the world has no LiDAR.
+``base_T_camera.txt`` (not a KITTI file) is the camera's mounting: its optical frame in the
+vehicle base frame (REP-103, x forward, y left, z up, on the road under the camera), so its
+z is the camera height.
 
 Depth PNGs follow the KITTI depth benchmark: ``value = round(depth_m * 256)`` (round half to
 even), 0 where there is no depth; depths that do not fit (at or beyond 65535 / 256 = 255.996 m)
@@ -21,7 +25,7 @@ are written as 0. The sky holds the sequence's depth cap (80 m by default), as i
 """
 
 from pathlib import Path
-from typing import Dict, Union
+from typing import Dict, Optional, Union
 
 import cv2
 import numpy as np
@@ -30,6 +34,7 @@ from tcsfm_ros.data.synthetic.sequence import SyntheticSequence
 
 PathLike = Union[str, Path]
 STEREO_BASELINE_M = 0.54
+MOUNTING_FILE = 'base_T_camera.txt'
 
 
 def write_depth_png(path: PathLike, depth_m: np.ndarray) -> None:
@@ -70,6 +75,26 @@ def read_calib(path: PathLike) -> Dict[str, np.ndarray]:
     return calib
 
 
+def write_base_T_camera(folder: PathLike, base_T_camera: np.ndarray) -> Path:
+    """Write ``base_T_camera`` ``[4,4]`` (m) as ``folder/base_T_camera.txt``; return the path."""
+    path = Path(folder) / MOUNTING_FILE
+    path.write_text(f'{_format(np.asarray(base_T_camera)[:3, :4])}\n')
+    return path
+
+
+def read_base_T_camera(folder: PathLike) -> Optional[np.ndarray]:
+    """Read ``folder/base_T_camera.txt`` as ``[4,4]`` float64 (None when there is none)."""
+    path = Path(folder) / MOUNTING_FILE
+    if not path.is_file():
+        return None
+    values = np.array(path.read_text().split(), dtype=np.float64)
+    if values.size != 12:
+        raise ValueError(f'{path}: expected 12 numbers, got {values.size}')
+    transform = np.eye(4)
+    transform[:3, :4] = values.reshape(3, 4)
+    return transform
+
+
 def _format(values) -> str:
     """Format numbers as KITTI does (``%e``)."""
     return ' '.join(f'{value:e}' for value in np.asarray(values, dtype=np.float64).reshape(-1))
@@ -102,6 +127,7 @@ def write_kitti_odometry(sequence: SyntheticSequence, root: PathLike, seq_id: in
     (folder / 'calib.txt').write_text(''.join(
         f'{name}: {_format(matrix)}\n'
         for name, matrix in (('P0', left), ('P1', right), ('P2', left), ('P3', right))))
+    write_base_T_camera(folder, sequence.base_T_camera)
     (folder / 'times.txt').write_text(''.join(f'{stamp:e}\n' for stamp in sequence.stamps))
     (root / 'poses' / f'{seq_id:02d}.txt').write_text(''.join(
         f'{_format(pose[:3, :4])}\n' for pose in sequence.world_T_camera))

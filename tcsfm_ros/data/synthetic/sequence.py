@@ -10,6 +10,13 @@ between the configured bounds (0.3 to 1.5 m per frame at 10 Hz by default) with 
 acceleration, slows for turns (lateral acceleration <= 2 m/s^2) and comes to full stops
 (0 m per frame for a few frames) now and then.
 
+Those are the defaults. Ranges (:mod:`tcsfm_ros.data.synthetic.mounting`) widen the world per
+sequence, each drawn from the seed: a factor on the cruising speed (``speed_factor``), the
+frame rate (``frame_rate_hz``: the drive is planned in m/s and sampled at that rate, so a lower
+rate means more metres per frame), the camera's height, pitch and roll, and its horizontal field
+of view (``hfov_deg``; the intrinsics follow). ``SyntheticSequence.mounting.base_T_camera``
+is the camera in the vehicle base frame (REP-103, on the road under the camera).
+
 Frames: the town frame is z up (see :mod:`tcsfm_ros.data.synthetic.town`); poses are given, as
 KITTI's, as ``world_T_camera`` where the world frame is the first camera's optical frame (x
 right, y down, z forward), so the first pose is the identity; ``town_T_world`` relates the two.
@@ -22,13 +29,14 @@ their own speeds) are flagged per pixel by a mask.
 
 from dataclasses import dataclass, field
 import math
-from typing import Iterator, List, Tuple
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.raycast import cast
+from tcsfm_ros.data.synthetic.mounting import check_range, draw_mounting, RANGE_FIELDS
 from tcsfm_ros.data.synthetic.shading import Material, MaterialTable
 from tcsfm_ros.data.synthetic.town import box_mesh, Town, TownConfig
 
@@ -61,7 +69,16 @@ class SyntheticConfig:
         tall_vehicle_share: the chance that a moving vehicle is a van, lorry or bus
             (:data:`TALL_VEHICLE_SIZE_M`) instead of a car; only drawn when above 0, so the
             scenes of a config without tall vehicles are the same as before it existed.
-        camera_height_m: height of the camera above the road.
+        camera_height_m: height of the camera above the road (m); a ``(low, high)`` pair
+            is drawn per sequence, as are the other ranges below.
+        speed_factor: factor on the cruising speed (m/s), a number or a pair (log-uniform).
+        frame_rate_hz: the sequence's frame rate (None: ``rate_hz``); the drive keeps its
+            speeds in m/s (``speed_m_per_frame`` at ``rate_hz``), so the motion per frame
+            scales by ``rate_hz / frame_rate_hz``; a number or a pair (log-uniform).
+        pitch_deg: the optical axis' tilt above the road (degrees, negative: looking down).
+        roll_deg: the camera's turn about its optical axis (degrees, right-handed about z).
+        hfov_deg: horizontal field of view (degrees) of a centred square-pixel pinhole
+            camera; None: KITTI 00's intrinsics scaled to the image.
         depth_cap_m: depth of the sky; nothing farther is drawn.
         town: the town's layout ranges.
 
@@ -80,6 +97,11 @@ class SyntheticConfig:
     camera_height_m: float = 1.65
     depth_cap_m: float = 80.0
     town: TownConfig = field(default_factory=TownConfig)
+    speed_factor: float = 1.0
+    frame_rate_hz: Optional[float] = None
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    hfov_deg: Optional[float] = None
 
     def __post_init__(self):
         """Reject settings no sequence can have."""
@@ -93,6 +115,10 @@ class SyntheticConfig:
         if not 0.0 <= self.tall_vehicle_share <= 1.0:
             raise ValueError(f'tall_vehicle_share must be in [0, 1], got '
                              f'{self.tall_vehicle_share}')
+        if not self.rate_hz > 0.0:
+            raise ValueError(f'rate_hz must be > 0, got {self.rate_hz}')
+        for name in RANGE_FIELDS:
+            object.__setattr__(self, name, check_range(name, getattr(self, name)))
 
 
 @dataclass
@@ -178,10 +204,12 @@ class SyntheticSequence:
         """Build the town of ``seed`` and plan the drive (no rendering yet)."""
         self.seed = int(seed)
         self.config = config
-        self.intrinsics = KITTI_00.scaled(config.width, config.height)
+        self.mounting = draw_mounting(self.seed, config,
+                                      KITTI_00.scaled(config.width, config.height))
+        self.intrinsics = self.mounting.intrinsics
         rng = np.random.default_rng([self.seed, 20240611])
         self.materials = MaterialTable(self.seed)
-        length = config.frames * config.speed_m_per_frame[1] + 160.0
+        length = config.frames * self.mounting.speed_m_per_frame[1] + 160.0
         self.town = Town(length, config.town, rng, self.materials)
         sun_azimuth, sun_elevation = rng.uniform(0, 2 * math.pi), rng.uniform(0.5, 1.1)
         self.sun = np.array([math.cos(sun_azimuth) * math.cos(sun_elevation),
@@ -199,9 +227,9 @@ class SyntheticSequence:
 
     def _plan(self, rng: np.random.Generator):
         """Plan the speed along the road and the camera pose of every frame."""
-        config, road = self.config, self.town.road
-        dt = 1.0 / config.rate_hz
-        low, high = (v * config.rate_hz for v in config.speed_m_per_frame)  # m/s
+        config, road, mounting = self.config, self.town.road, self.mounting
+        dt = 1.0 / mounting.rate_hz
+        low, high = (v * mounting.rate_hz for v in mounting.speed_m_per_frame)  # m/s
         cruise_low, cruise_high = low * 1.05, high * 0.97
         # Speed allowed by the turns, with room to brake for them.
         allowed = np.minimum(np.sqrt(_LATERAL / np.maximum(np.abs(road.curvature), 1e-9)),
@@ -237,8 +265,8 @@ class SyntheticSequence:
             s = s + speed * dt
         self.arc_length = np.array(positions)
         self.speed = np.array(speeds) * dt  # m per frame, from each frame to the next
-        self.stopping = self.speed < config.speed_m_per_frame[0] * 1.02
-        self.stamps = np.arange(config.frames) / config.rate_hz
+        self.stopping = self.speed < mounting.speed_m_per_frame[0] * 1.02
+        self.stamps = np.arange(config.frames) / mounting.rate_hz
         self.town_T_camera = np.stack([self._camera_pose(value) for value in self.arc_length])
         self.town_T_world = self.town_T_camera[0].copy()
         self.world_T_camera = np.linalg.inv(self.town_T_world)[None] @ self.town_T_camera
@@ -255,14 +283,22 @@ class SyntheticSequence:
         up = np.cross(forward, left)
         transform = np.eye(4)
         transform[:3, :3] = np.stack([-left, -up, forward], 1)  # optical x right, y down, z fwd
-        transform[:3, 3] = np.array([x, y, ground]) + self.config.camera_height_m * up
+        if self.mounting.tilt is not None:  # town_R_base R_level Rx(pitch) Rz(roll)
+            transform[:3, :3] = transform[:3, :3] @ self.mounting.tilt
+        transform[:3, 3] = np.array([x, y, ground]) + self.mounting.camera_height_m * up
         return transform
+
+    @property
+    def base_T_camera(self) -> np.ndarray:
+        """Return ``base_T_camera`` ``[4,4]`` (m): the camera in the vehicle base frame."""
+        return self.mounting.base_T_camera
 
     def _moving_objects(self, rng: np.random.Generator) -> List[MovingObject]:
         """Draw the independently moving cars: ahead in the right lane, oncoming on the left."""
         objects = []
         lane = self.town.lane_width_m
         start = float(self.arc_length[0])
+        factor = self.mounting.moving_speed_factor
         for i in range(self.config.moving_objects):
             material = self.materials.add(Material.draw('car', rng))
             size = (float(rng.uniform(3.8, 5.0)), float(rng.uniform(1.7, 2.0)),
@@ -271,11 +307,13 @@ class SyntheticSequence:
             if share > 0.0 and rng.uniform() < share:
                 size = tuple(float(rng.uniform(*bounds)) for bounds in TALL_VEHICLE_SIZE_M)
             if i % 2 == 0:  # same direction, in the lane to the right, starting ahead
-                objects.append(MovingObject(material, start + float(rng.uniform(10.0, 30.0)),
-                                            float(rng.uniform(0.4, 1.2)), 1, -lane, size))
+                s0, speed = float(rng.uniform(10.0, 30.0)), float(rng.uniform(0.4, 1.2))
+                direction, lateral = 1, -lane
             else:  # oncoming, in the lane to the left
-                objects.append(MovingObject(material, start + float(rng.uniform(40.0, 90.0)),
-                                            float(rng.uniform(0.5, 1.2)), -1, lane, size))
+                s0, speed = float(rng.uniform(40.0, 90.0)), float(rng.uniform(0.5, 1.2))
+                direction, lateral = -1, lane
+            speed = speed if factor == 1.0 else speed * factor  # m per frame of this rate
+            objects.append(MovingObject(material, start + s0, speed, direction, lateral, size))
         return objects
 
     # Rendering -------------------------------------------------------------------------------
