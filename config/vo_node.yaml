@@ -68,3 +68,11 @@
       backend: torch            # torch | onnxruntime | openvino (extras '.[onnx]', '.[openvino]'; CPU float32)
       threads: 0                # intra-op threads of every backend; 0 = the cores this process may use
       inter_op_threads: 1       # inter-op pool (1: the forwards are one chain of operators)
+    motion:                     # motion prior of a ground vehicle, in base_link (docs/eval/motion.md)
+      model: free               # free | planar | nonholonomic (on the arc of the yaw change)
+      max_tilt_deg: 0.5         # per-frame roll and pitch kept by planar / nonholonomic
+      max_climb: 0.05           # vertical motion kept, fraction of the step length
+      allow_reverse: false      # nonholonomic may drive backwards (sign from the estimate)
+      reverse_frames: 3         # ... after this many frames in a row pointing the other way
+      min_step_m: 0.05          # shorter steps do not vote on the direction nor count
+      contradiction_deg: 30.0   # a step turned more than this is counted (diagnostics)

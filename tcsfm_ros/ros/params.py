@@ -1,6 +1,7 @@
 """ROS parameters of ``vo_node``: the core config's dotted names plus the node's own.
 
-Core sections (``egomotion.*``, ``scale.*``, ``pft.*``, ``camera.*``, ``input.*``) mirror
+Core sections (``egomotion.*``, ``scale.*``, ``pft.*``, ``camera.*``, ``input.*``,
+``inference.*``, ``motion.*``) mirror
 :class:`tcsfm_ros.core.config.Config` field by field, with its defaults; the ``model`` section
 comes from the checkpoint and is not a parameter. Validation is the core's: an invalid value
 stops the node at start-up with a message naming the parameter; a parameter the node does not
@@ -19,7 +20,7 @@ from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.session import LOST_QUALITY
 from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
-CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference')
+CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference', 'motion')
 
 
 @dataclass(frozen=True)

@@ -275,3 +275,14 @@ def test_the_tracker_keeps_an_exact_arc_and_puts_a_slipping_one_on_it(drive):
                                          / np.linalg.norm(expected)))
         assert fixed[index].motion_translation_change_deg == pytest.approx(off_arc, abs=0.01)
     assert fixed[-1].motion_contradictions == len(images) - 1
+
+
+def test_node_parameters_reach_the_motion_section():
+    from tcsfm_ros.ros.params import build_config, default_parameters
+    values = default_parameters()
+    assert values['motion.model'] == 'free' and values['motion.allow_reverse'] is False
+    config = build_config(dict(values, **{'motion.model': 'planar', 'motion.max_climb': 0.0}),
+                          Config())
+    assert config.motion.model is MotionModel.PLANAR and config.motion.max_climb == 0.0
+    with pytest.raises(ConfigError, match='motion.reverse_frames'):
+        build_config(dict(values, **{'motion.reverse_frames': -2}), Config())
