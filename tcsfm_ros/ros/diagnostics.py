@@ -22,6 +22,9 @@ class Counters:
         self.rejected = 0
         self.failed = 0          # the tracker raised (out of memory included) or non-finite
         self.out_of_memory = 0
+        # Frames whose motion the prior (motion.model) turned by more than
+        # motion.contradiction_deg: the estimate contradicted a ground vehicle's motion.
+        self.motion_contradictions = 0
         self.latencies_ms = deque(maxlen=200)
         self.last_problem = ''
 
@@ -91,6 +94,7 @@ def diagnostic_values(counters: Counters, window: tuple, now: float, restarts: i
               'received': str(counters.received), 'processed': str(counters.processed),
               'dropped': str(counters.dropped), 'rejected': str(counters.rejected),
               'failed': str(counters.failed), 'out_of_memory': str(counters.out_of_memory),
+              'motion_contradictions': str(counters.motion_contradictions),
               'restarts': str(restarts), 'worker_busy_s': f'{stalled_s:.1f}',
               'latency_ms_median': f'{counters.median_latency_ms():.1f}'}
     return values

@@ -248,6 +248,7 @@ class VoNode(Node):
         estimate = output.estimate
         self._state = 'lost' if output.lost and estimate.index > 0 else 'tracking'
         self._scale = (estimate.scale, estimate.scale_source)
+        self._counters.motion_contradictions += int(estimate.motion_contradiction)
         if self._tf is not None:
             self._tf.sendTransform(conversions.transform_stamped(
                 odom_header, self.params.base_frame, pose))

@@ -286,3 +286,14 @@ def test_node_parameters_reach_the_motion_section():
     assert config.motion.model is MotionModel.PLANAR and config.motion.max_climb == 0.0
     with pytest.raises(ConfigError, match='motion.reverse_frames'):
         build_config(dict(values, **{'motion.reverse_frames': -2}), Config())
+
+
+def test_diagnostics_report_the_contradiction_count():
+    pytest.importorskip('diagnostic_msgs')
+    from tcsfm_ros.ros.diagnostics import Counters, diagnostic_values
+    counters = Counters()
+    assert diagnostic_values(counters, (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
+        'motion_contradictions'] == '0'
+    counters.motion_contradictions += 3
+    assert diagnostic_values(counters, (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
+        'motion_contradictions'] == '3'
