@@ -225,13 +225,16 @@ def network_runner(network: nn.Module, backend: str, example: torch.Tensor, kind
     return runner(model, threads)
 
 
-def runner_settings(runner) -> Dict[str, object]:
-    """Return what runs a forward and with which threads (``torch``: torch's own pools)."""
+def runner_settings(runner, dtype=torch.float32) -> Dict[str, object]:
+    """Return what runs a forward and with which threads (``torch``: torch's own pools).
+
+    ``dtype`` is the precision a torch forward runs in (the tracker's ``inference.dtype``).
+    """
     if hasattr(runner, 'settings'):
         return runner.settings()
     return {'backend': 'torch', 'version': torch.__version__,
             'intra_op': torch.get_num_threads(), 'inter_op': torch.get_num_interop_threads(),
-            'precision': str(next(runner.parameters()).dtype).replace('torch.', '')}
+            'precision': str(dtype).replace('torch.', '')}
 
 
 def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
@@ -266,7 +269,8 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
                            'depth', threads)
     egomotion = network_runner(egomotion_network, backend, torch.zeros(2, 6, height, width),
                                'egomotion', threads)
-    what = {'depth': runner_settings(depth), 'egomotion': runner_settings(egomotion)}
+    what = {'depth': runner_settings(depth, dtype),
+            'egomotion': runner_settings(egomotion, dtype)}
     if pft_on and backend != 'torch':
         what['depth']['note'] = 'pft.mode is not off: the fine-tuned depth network runs in torch'
     return depth, egomotion, what

@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from tcsfm_ros.core import losses
+from tcsfm_ros.core.backends import tracker_forwards
 from tcsfm_ros.core.config import CameraConfig, Config, PFTMode, ScaleMode
 from tcsfm_ros.core.coupling import (average_forward_inverse, forward_inverse_egomotion,
                                      motion_from_vector)
@@ -188,6 +189,11 @@ class Tracker:
         self._refine = None
         if config.egomotion.refine == 'photometric':
             self._refine = RefineSettings.from_config(config.egomotion)
+        # inference.backend: the forwards (torch: the networks); ``forwards`` says what runs
+        # what, with which threads. PFT fine-tunes the torch depth network.
+        self._depth_forward, self._egomotion_forward, self.forwards = tracker_forwards(
+            config.inference, config.pft.mode is not PFTMode.OFF, model, self.depth_network,
+            self.egomotion_network, self.device, self.dtype)
         self._fine_tuner = None
         if config.pft.mode is not PFTMode.OFF:
             self._fine_tuner = DepthFineTuner(self.depth_network, self.egomotion_network,
@@ -298,9 +304,9 @@ class Tracker:
         timings['preprocess'] = 1e3 * (time.perf_counter() - start)
         self._observe('input', image=tensor, k=k)
         start = time.perf_counter()
-        sigma = self.depth_network(tensor)
+        sigma = self._depth_forward(tensor)
         if self.config.input.flip_post_process:
-            sigma = flip_post_process(sigma, self.depth_network(torch.flip(tensor, [-1])))
+            sigma = flip_post_process(sigma, self._depth_forward(torch.flip(tensor, [-1])))
         timings['depth'] = 1e3 * (time.perf_counter() - start)
         return _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
 
@@ -354,7 +360,7 @@ class Tracker:
         model, average = self.config.model, self.config.egomotion.average_forward_inverse
         start = time.perf_counter()
         forward, inverse = forward_inverse_egomotion(
-            self.egomotion_network, frame.image, previous.image, depth, previous.depth,
+            self._egomotion_forward, frame.image, previous.image, depth, previous.depth,
             frame.k, self.config.egomotion.iterations, model.parameterisation,
             self._convention, final_warp=self._refine is None)
         self._observe('egomotion', forward=forward, inverse=inverse)

@@ -173,3 +173,67 @@ def test_passive_waiting_keeps_a_users_choice():
     assert environ['OMP_WAIT_POLICY'] == 'PASSIVE'
     environ = {'OMP_WAIT_POLICY': 'ACTIVE'}
     assert prefer_passive_waiting(environ) is False and environ['OMP_WAIT_POLICY'] == 'ACTIVE'
+
+
+def _reference_frames(size):
+    """Return the golden inputs (README §3) as uint8 frames: the source, then the target."""
+    target, source = reference_images(*size)
+    return [(255 * image[0].permute(1, 2, 0)).round().to(torch.uint8).numpy()
+            for image in (source, target)]
+
+
+@pytest.mark.parametrize('backend', RUNTIMES)
+def test_tracker_estimate_same_as_torch(backend):
+    """The whole tracker (authors' pipeline, fill-B weights): the same Estimate as torch.
+
+    On the golden inputs and camera. The 4-pass pose is only piecewise continuous in the
+    network outputs: pass n > 1 sees the target times the warp's valid mask, so a pixel whose
+    projection sits on the image border can flip with a 1e-7 difference and move the next
+    pass by ~1e-4 (seen on other frames with either runtime, and between torch builds alike).
+    """
+    import dataclasses
+
+    from tcsfm_ros.core.config import Config
+    from tcsfm_ros.core.geometry.camera import Intrinsics
+    from tcsfm_ros.core.tracker import Tracker
+    size = (64, 192)
+    golden_k = load_json('tcsfm_golden_outputs.json')['inputs']['sizes']['64x192']['K']
+    config = Config.authors_kitti()
+    config = dataclasses.replace(config, model=dataclasses.replace(
+        config.model, image_height=size[0], image_width=size[1]))
+    config = config.with_overrides({'scale.mode': 'network', 'input.jpeg_quality': 0})
+    camera = Intrinsics(golden_k[0][0], golden_k[1][1], golden_k[0][2], golden_k[1][2],
+                        size[1], size[0])
+    estimates = {}
+    for name in ('torch', backend):
+        depth_net, pose_net, _, _ = _fill_b()
+        tracker = Tracker(config.with_overrides({'inference.backend': name}),
+                          (depth_net, pose_net))
+        assert tracker.forwards['depth']['backend'] == name == \
+            tracker.forwards['egomotion']['backend']
+        estimates[name] = [tracker.track((i + 1) * 100_000_000, frame, camera)
+                           for i, frame in enumerate(_reference_frames(size))]
+    for reference, other in zip(estimates['torch'], estimates[backend]):
+        relative = (abs(other.depth - reference.depth) / reference.depth).max()
+        assert relative <= 1e-4, f'depth {relative:.3g} relative'
+        motion = other.previous_T_camera - reference.previous_T_camera
+        motion[:3, 3] /= reference.scale  # network units, as the pose vector
+        assert abs(motion).max() <= 1e-5, f'pose {abs(motion).max():.3g}'
+    assert abs(estimates['torch'][1].previous_T_camera[:3, 3]).max() > 1e-3  # it moved
+
+
+@pytest.mark.parametrize('backend', RUNTIMES)
+def test_pft_keeps_the_depth_network_in_torch(backend):
+    from tcsfm_ros.core.backends import tracker_forwards
+    from tcsfm_ros.core.config import Config, ModelConfig
+    model = ModelConfig(image_height=32, image_width=64, encoder_width=8,
+                        egomotion_channels=(8,) * 7)
+    depth = DepthNetwork(8).eval()
+    pose = EgomotionNetwork(channels=(8,) * 7).eval()
+    inference = Config().inference.__class__(backend=backend, threads=1)
+    depth_fn, pose_fn, what = tracker_forwards(inference, True, model, depth, pose, 'cpu',
+                                               torch.float32)
+    assert depth_fn is depth and what['depth']['backend'] == 'torch'
+    assert 'pft.mode' in what['depth']['note'] and what['egomotion']['backend'] == backend
+    with pytest.raises(BackendError, match='inference.backend: .* runs in float32'):
+        tracker_forwards(inference, False, model, depth, pose, 'cpu', torch.float64)
