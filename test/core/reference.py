@@ -4,11 +4,12 @@ import importlib.util
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 
+from tcsfm_ros.evaluation.reference_weights import (fill_b_state_dict,  # noqa: F401
+                                                    splitmix64_uniform)
 
-_GOLDEN_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+
 _CONFTEST = None
 
 
@@ -36,43 +37,6 @@ def load_json(name: str) -> dict:
     """Load ``shared/reference/<name>``."""
     with open(shared_dir() / 'reference' / name) as handle:
         return json.load(handle)
-
-
-def splitmix64_uniform(k: int, n: int) -> np.ndarray:
-    """``u_k[0..n-1]`` in [0,1): SplitMix64 outputs of 64-bit state k, top 53 bits."""
-    with np.errstate(over='ignore'):
-        z = np.uint64(k) + (np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN_GAMMA)
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
-
-
-def fill_b_state_dict(entries) -> dict:
-    """Fill B of every layout entry, float64 values rounded to float32 (int64 counters)."""
-    out = {}
-    for entry in entries:
-        k, shape, role = entry['k'], tuple(entry['shape']), entry['fill_B_role']
-        n = int(np.prod(shape)) if shape else 1
-        u = splitmix64_uniform(k, n)
-        v = 2.0 * u - 1.0
-        if role == 'fanin_weight':
-            values = np.sqrt(3.0 / entry['fan_in']) * v
-        elif role in ('bias', 'norm_bias'):
-            values = 0.05 * v
-        elif role == 'norm_weight':
-            values = 1.0 + 0.1 * v
-        elif role == 'running_mean':
-            values = 0.1 * v
-        elif role == 'running_var':
-            values = 0.5 + u
-        elif role == 'zero_int':
-            out[entry['key']] = torch.zeros(shape, dtype=torch.int64)
-            continue
-        else:
-            raise ValueError(f'unknown fill role {role!r} for {entry["key"]}')
-        out[entry['key']] = torch.from_numpy(values.astype(np.float32).reshape(shape))
-    return out
 
 
 def reference_images(height: int, width: int, dtype=torch.float64):
