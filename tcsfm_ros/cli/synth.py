@@ -99,11 +99,12 @@ def _render_heldout(args) -> int:
         print(f'tcsfm synth: cannot read the held-out set: {error}')
         return 2
     start = time.perf_counter()
-    with tqdm(total=len(heldout.seeds) * heldout.frames, unit='frame', desc='heldout') as bar:
+    total = sum(heldout.route_frames(seed) for seed in heldout.seeds)
+    with tqdm(total=total, unit='frame', desc='heldout') as bar:
         folders = render_heldout(heldout, args.out, progress=lambda frame: bar.update(1))
     seconds = time.perf_counter() - start
     print(f'held-out set {heldout.config_hash()[:12]}: seeds '
-          f'{", ".join(str(seed) for seed in heldout.seeds)} ({heldout.frames} frames each, '
+          f'{", ".join(str(seed) for seed in heldout.seeds)} ({total} frames, '
           f'{heldout.height}x{heldout.width}) in {Path(args.out) / "sequences"} '
           f'({seconds:.1f} s; {len(folders)} routes)')
     return 0

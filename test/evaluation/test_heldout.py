@@ -120,3 +120,30 @@ def test_route_settings_are_checked_naming_the_route(tmp_path):
     assert heldout.synthetic_config(5).camera_height_m == 0.4
     assert heldout.synthetic_config(5).town.turn_deg == (5.0, 9.0)
     assert heldout.synthetic_config().camera_height_m == 1.65
+
+
+def test_a_rendered_route_is_tracked_with_its_own_mounting(tmp_path):
+    from tcsfm_ros.core.config import Config
+    from tcsfm_ros.core.geometry.se3 import rotation_from_rpy
+    from tcsfm_ros.data.kitti import KittiOdometrySequence
+    from tcsfm_ros.evaluation.protocol.inputs import mounting_overrides
+    path = tmp_path / 'h.yaml'
+    path.write_text('seeds: [5]\nframes: 3\nwidth: 48\nheight: 16\nmoving_objects: 0\n'
+                    'routes: {5: {camera_height_m: 0.5, pitch_deg: -12.0, roll_deg: 2.0}}\n')
+    heldout = load_heldout(path)
+    render_heldout(heldout, tmp_path / 'out')
+    overrides = mounting_overrides(KittiOdometrySequence(tmp_path / 'out', 5, camera=2))
+    assert overrides['scale.camera_height_m'] == pytest.approx(0.5)
+    assert overrides['camera.base_T_camera_xyz'] == pytest.approx([0.0, 0.0, 0.5])
+    rotation = rotation_from_rpy(*overrides['camera.base_T_camera_rpy']).numpy()
+    assert np.allclose(rotation, heldout.sequence(5).base_T_camera[:3, :3], atol=1e-6)
+    camera = Config().with_overrides(overrides).camera
+    assert camera.base_T_camera_rpy == pytest.approx(overrides['camera.base_T_camera_rpy'])
+    # A level default route gives the level default mounting; KITTI folders give none.
+    level = HeldoutSet((7,), 2, 48, 16, 0)
+    render_heldout(level, tmp_path / 'level')
+    overrides = mounting_overrides(KittiOdometrySequence(tmp_path / 'level', 7, camera=2))
+    assert overrides['camera.base_T_camera_rpy'] == pytest.approx(
+        list(Config().camera.base_T_camera_rpy), abs=1e-12)
+    assert overrides['scale.camera_height_m'] == Config().scale.camera_height_m
+    assert mounting_overrides(object()) == {}

@@ -210,6 +210,18 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float,
         [-sp, cp * sr, cp * cr]], dtype=dtype)
 
 
+def rpy_from_rotation(rotation) -> tuple:
+    """Invert :func:`rotation_from_rpy`: ``[3,3]`` to ``(roll, pitch, yaw)`` (rad, floats).
+
+    ``pitch = asin(-R20)`` in ``[-pi/2, pi/2]``, ``roll = atan2(R21, R22)``, ``yaw =
+    atan2(R10, R00)`` (unique away from ``|pitch| = pi/2``).
+    """
+    r = torch.as_tensor(rotation, dtype=torch.float64)
+    pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
+    return (math.atan2(float(r[2, 1]), float(r[2, 2])), pitch,
+            math.atan2(float(r[1, 0]), float(r[0, 0])))
+
+
 def euler_mat2vec(transform: torch.Tensor) -> torch.Tensor:
     """Invert :func:`euler_vec2mat`: ``[...,4,4]`` to ``[...,6]`` = [t, rx, ry, rz].
 

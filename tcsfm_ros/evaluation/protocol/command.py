@@ -148,7 +148,8 @@ def _datasets(args, models, modes, say) -> dict:
     result = {}
     if args.heldout_root:
         heldout, routes = heldout_sequences(args.heldout, args.heldout_root)
-        say(f'held-out synthetic: {len(routes)} routes of {heldout.frames} frames')
+        say(f'held-out synthetic: {len(routes)} routes of '
+            f'{sorted({heldout.route_frames(seed) for seed in heldout.seeds})} frames')
 
         def depth_loader(paths):
             return lambda count: [read_depth_png(p) for p in paths[:count]]

@@ -29,15 +29,37 @@ def heldout_sequences(heldout_file, root):
             raise EvalError(f'{stamp} records {recorded}, not seed {seed} with config hash '
                             f'{expected_hash}: the folder holds another set')
         sequence = KittiOdometrySequence(root, seed, camera=2)
-        if len(sequence) != heldout.frames or sequence.poses is None:
+        if len(sequence) != heldout.route_frames(seed) or sequence.poses is None:
             raise EvalError(f'{folder}: {len(sequence)} frames with poses expected '
-                            f'{heldout.frames}')
+                            f'{heldout.route_frames(seed)}')
         depth_paths = [folder / 'depth_2' / p.name for p in sequence.image_paths]
         missing = [p for p in depth_paths if not p.is_file()]
         if missing:
             raise EvalError(f'{folder}: {len(missing)} depth PNGs missing ({missing[0]})')
         routes.append((str(seed), sequence, depth_paths))
     return heldout, routes
+
+
+def mounting_overrides(sequence) -> dict:
+    """Return the config overrides of a rendered sequence's own camera mounting (or ``{}``).
+
+    A sequence written by :func:`tcsfm_ros.data.synthetic.write_kitti_odometry` holds its
+    ``base_T_camera.txt`` (the optical frame in the base frame on the road, m): the tracker
+    then runs with that extrinsic (``camera.base_T_camera_xyz``/``_rpy``, so the expected
+    ground normal is the route's) and that camera height (``scale.camera_height_m``). KITTI
+    sequences hold none and keep the defaults (1.65 m, level), which are KITTI's.
+    """
+    from tcsfm_ros.core.geometry.se3 import rpy_from_rotation
+    from tcsfm_ros.data.synthetic.kitti import read_base_T_camera
+    root, name = getattr(sequence, 'root', None), getattr(sequence, 'sequence', None)
+    if root is None or name is None:
+        return {}
+    base_T_camera = read_base_T_camera(Path(root) / 'sequences' / str(name))
+    if base_T_camera is None:
+        return {}
+    return {'camera.base_T_camera_xyz': [float(v) for v in base_T_camera[:3, 3]],
+            'camera.base_T_camera_rpy': list(rpy_from_rotation(base_T_camera[:3, :3])),
+            'scale.camera_height_m': float(base_T_camera[2, 3])}
 
 
 def kitti_sequences(root, names=None):

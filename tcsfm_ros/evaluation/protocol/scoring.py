@@ -15,11 +15,13 @@ def track_mode(models, mode, sequence, args, limit, say):
     """Track ``sequence`` (its first ``limit`` frames; None: all) in one :class:`Mode`.
 
     ``args`` gives ``window``, ``overrides`` (applied before the mode's own, ``+refine``),
-    ``scale_source``, ``device_obj`` and the ``run_log`` the per-frame timings go to.
+    ``scale_source``, ``device_obj`` and the ``run_log`` the per-frame timings go to. A
+    rendered route runs with its own camera mounting (:func:`mounting_overrides`).
     """
+    from tcsfm_ros.evaluation.protocol.inputs import mounting_overrides
     from tcsfm_ros.evaluation.runner import track_sequence
     model = models[mode.trained]['checkpoint']
-    overrides = {'egomotion.window': args.window}
+    overrides = {'egomotion.window': args.window, **mounting_overrides(sequence)}
     overrides.update(args.overrides)
     overrides.update(mode.overrides())
     count = len(sequence) if limit is None else min(limit, len(sequence))
