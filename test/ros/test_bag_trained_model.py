@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter  # noqa: E402,I100 (after the importorskip
 import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'training'))
-from test_bag_training import _config, _images, _write  # noqa: E402
+from test_bag_training import _config, _images, _write  # noqa: E402,I100
 
 from tcsfm_ros.core.checkpoint import load_checkpoint  # noqa: E402
 from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
