@@ -26,7 +26,7 @@ from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.overrides import apply_overrides, read_yaml
 
 
-DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder', 'bag')
+DATA_SOURCES = ('kitti_odometry', 'synthetic', 'folder', 'bag', 'kitti_raw', 'robotcar')
 _TRAINING_SECTIONS = ('train', 'data')
 
 
@@ -187,7 +187,10 @@ class DataSettings:
             ``root``, each with ``intrinsics_file``) or ``bag`` (ROS 1 / ROS 2 bags: the
             frames the node would track, :func:`tcsfm_ros.data.bag_sequence.
             read_bag_segments`; ``root`` is a bag or a folder of bags, the sequences are bag
-            paths relative to it, ``'.'`` the root bag itself).
+            paths relative to it, ``'.'`` the root bag itself), ``kitti_raw`` (KITTI raw
+            drives, ``root/<date>/<drive>_sync``, camera ``data.camera``, depth where the
+            drive has it) or ``robotcar`` (Oxford RobotCar image folders under ``root``, e.g.
+            ``<traversal>/stereo/centre``, with the SDK's ``data.camera_models``).
         root: dataset root (KITTI odometry root; the parent of the image folders); required
             by those two sources (checked when the data is built).
         train_sequences, val_sequences: the split, by sequence: KITTI sequence numbers
@@ -209,6 +212,7 @@ class DataSettings:
             topics (null: the bag's only image topic and its CameraInfo).
         val_fraction: ``bag`` source: hold back this last fraction of every training bag's
             frames for validation (0: none; a split point, so no window crosses it).
+        camera_models: the RobotCar SDK's ``models`` folder (``robotcar`` source).
         window: frames per window (3: target in the middle, as the paper).
         stride: frame step inside a window.
         num_workers: DataLoader worker processes per training process.
@@ -234,6 +238,7 @@ class DataSettings:
     image_topic: Optional[str] = None
     info_topic: Optional[str] = None
     val_fraction: float = 0.0
+    camera_models: Optional[str] = None
     window: int = 3
     stride: int = 1
     num_workers: int = 2
@@ -286,6 +291,8 @@ class DataSettings:
         for name in ('image_topic', 'info_topic'):
             _require(getattr(self, name) is None or isinstance(getattr(self, name), str),
                      f'{s}.{name}', 'must be a topic name or null', getattr(self, name))
+        _require(self.camera_models is None or isinstance(self.camera_models, str),
+                 f'{s}.camera_models', 'must be a folder path or null', self.camera_models)
         _require(_is_number(self.val_fraction) and 0 <= self.val_fraction < 1,
                  f'{s}.val_fraction', 'must be a number in [0, 1)', self.val_fraction)
         _require(_is_int(self.window) and self.window >= 3 and self.window % 2 == 1,
