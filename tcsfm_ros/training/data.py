@@ -1,6 +1,8 @@
 """Training and validation windows from the ``data:`` section, split by sequence.
 
 Sources: ``kitti_odometry`` (:class:`tcsfm_ros.data.kitti.KittiOdometrySequence`),
+``kitti_raw`` (:class:`tcsfm_ros.data.kitti.KittiRawDrive`), ``robotcar``
+(:class:`tcsfm_ros.data.robotcar.RobotCarSequence`: demosaiced, undistorted, bonnet cropped),
 ``synthetic`` (:class:`tcsfm_ros.data.synthetic.SyntheticSequence`, wrapped as a
 :class:`FrameSource` by :class:`SyntheticSource`) and ``folder``
 (:class:`tcsfm_ros.data.folder.ImageFolder`). Every sequence becomes a
@@ -92,15 +94,9 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
             source = SyntheticSource(int(sequence), frames, model.image_width,
                                      model.image_height, data.moving_objects,
                                      data.tall_vehicle_share, synthetic_ranges(data))
-        elif data.source == 'kitti_odometry':
-            from tcsfm_ros.data.kitti import KittiOdometrySequence
-            _require_root(data)
-            source = KittiOdometrySequence(data.root, sequence, camera=data.camera)
         else:
-            from tcsfm_ros.data.folder import ImageFolder
             _require_root(data)
-            folder = Path(data.root) / str(sequence)
-            source = ImageFolder(folder, folder / data.intrinsics_file)
+            source = _recorded_source(data, Path(data.root), str(sequence))
     except (FileNotFoundError, ValueError) as error:
         if isinstance(error, ConfigError):
             raise
@@ -108,6 +104,25 @@ def build_source(data: DataSettings, config: Config, sequence) -> FrameSource:
     if data.max_frames and len(source) > data.max_frames:
         source = _FirstFrames(source, data.max_frames)
     return source
+
+
+def _recorded_source(data: DataSettings, root: Path, sequence: str) -> FrameSource:
+    """Open a sequence of the kitti_odometry, kitti_raw, robotcar or folder source."""
+    if data.source == 'kitti_odometry':
+        from tcsfm_ros.data.kitti import KittiOdometrySequence
+        return KittiOdometrySequence(root, sequence, camera=data.camera)
+    if data.source == 'kitti_raw':
+        from tcsfm_ros.data.kitti import KittiRawDrive
+        return KittiRawDrive(root / sequence, camera=data.camera)
+    if data.source == 'robotcar':
+        from tcsfm_ros.data.robotcar import RobotCarSequence
+        if not data.camera_models:
+            raise ConfigError('data.camera_models: the robotcar source needs the RobotCar '
+                              "SDK's models folder (camera intrinsics and distortion LUTs)")
+        return RobotCarSequence(root / sequence, data.camera_models)
+    from tcsfm_ros.data.folder import ImageFolder
+    folder = root / sequence
+    return ImageFolder(folder, folder / data.intrinsics_file)
 
 
 def synthetic_ranges(data: DataSettings) -> Dict[str, object]:
