@@ -204,3 +204,30 @@ def test_training_windows_are_the_pixels_replay_feeds_the_tracker(bag, tmp_path,
         assert torch.equal(sample['images'][position],
                            torch.from_numpy(first[position].image).permute(2, 0, 1) / 255.0)
     assert torch.equal(sample['intrinsics'], first[1].intrinsics.matrix(torch.float32))
+
+
+def test_a_stamp_going_back_or_a_camera_change_starts_a_segment(tmp_path):
+    images = _images(10)
+    other = _calibration()
+    other.k = other.k.copy()
+    other.k[0, 0] = 200.0
+    other.p = np.hstack([other.k, np.zeros((3, 1))])
+    loop = [START_NS + PERIOD_NS * i for i in (0, 1, 2, 3, 4, 5, 6, 1, 2, 3)]
+    for name, stamps, camera in (('camera', [START_NS + PERIOD_NS * i for i in range(10)],
+                                  lambda i: other if 3 <= i < 7 else _calibration()),
+                                 ('loop', loop, lambda i: _calibration())):
+        with BagWriter(tmp_path / name) as writer:
+            write = writer.write
+            for i, (image, stamp) in enumerate(zip(images, stamps)):
+                # Received in order (bag time), stamped as recorded (a bag played twice).
+                writer.write = lambda t, m, msg, _, i=i: write(t, m, msg, START_NS + i * 1000)
+                writer.write_camera_info('/camera/camera_info', stamp, 'camera_optical_frame',
+                                         camera(i))
+                writer.write_image('/camera/image_raw', stamp, 'camera_optical_frame', image,
+                                   'rgb8')
+    found = read_bag_segments(tmp_path / 'camera', _keep, max_gap_s=1.0)
+    assert [len(s) for s in found.segments] == [3, 4, 3] and not found.rejected
+    assert all(s.startswith('camera changed from') for s in found.splits)
+    found = read_bag_segments(tmp_path / 'loop', _keep, max_gap_s=1.0)
+    assert [len(s) for s in found.segments] == [7, 3] and not found.rejected
+    assert found.splits == [f'stamp went back from {loop[6]} to {loop[7]} ns']
