@@ -25,9 +25,11 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
+from tcsfm_ros.core.backends import BackendError, describe_forwards
 from tcsfm_ros.core.checkpoint import CheckpointError
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.device import select_device
+from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
@@ -80,7 +82,13 @@ class VoNode(Node):
             self.device = select_device(self.params.device)
         except ValueError as error:
             raise StartupError(f'device: {error}') from None
-        self.tracker = Tracker(self.config, networks, self.device)
+        inference = self.config.inference  # the pools once, before the first forward
+        self._threads = apply_torch_threads(ThreadSettings.resolve(inference.threads,
+                                                                   inference.inter_op_threads))
+        try:  # inference.backend: an absent extra, or a GPU/float64 with a CPU runtime
+            self.tracker = Tracker(self.config, networks, self.device)
+        except BackendError as error:
+            raise StartupError(str(error)) from None
         self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
                                       self.params.path_max_length, self.params.lost_quality)
         self._create_interfaces()
@@ -95,6 +103,10 @@ class VoNode(Node):
                                    if self.params.queue_mode == 'latest' else None).start()
         self._diag_window = (time.monotonic(), 0, 0, 0, 0, 0)
         self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
+        self.get_logger().info(f'inference: {describe_forwards(self.tracker.forwards)}; '
+                               f'torch pools {self._threads["intra_op"]} intra-op, '
+                               f'{self._threads["inter_op"]} inter-op, OMP_WAIT_POLICY '
+                               f'{self._threads["omp_wait_policy"]}')
         self.get_logger().info(f'tracking on {self.device} '
                                f'({self.config.egomotion.iterations} egomotion passes, '
                                f'pft {self.config.pft.mode.value}, scale '
@@ -279,7 +291,9 @@ class VoNode(Node):
         values = {'device': str(self.device),
                   **diagnostic_values(counters, window, now, restarts, stalled_s),
                   'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
-                  'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem}
+                  'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem,
+                  'inference': describe_forwards(self.tracker.forwards),
+                  'omp_wait_policy': self._threads['omp_wait_policy']}
         # The full name: two nodes (two cameras, two namespaces) must not look like one.
         self._diag_pub.publish(conversions.diagnostic_array(
             self.get_clock().now().to_msg(), f'{self.get_fully_qualified_name()}: visual '
