@@ -1,4 +1,4 @@
-"""``tcsfm export`` (a checkpoint -> a shipped fp16 model) and ``tcsfm curves`` (loss plots)."""
+"""``tcsfm export`` (a checkpoint -> a shipped fp16 model or ONNX graphs), ``tcsfm curves``."""
 
 import argparse
 
@@ -11,7 +11,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     'the encoder to OUT and record its SHA-256 in SHA256SUMS next to OUT.')
     export.add_argument('checkpoint', help='checkpoint to export (e.g. RUN/checkpoints/best.pt)')
     export.add_argument('--out', required=True, help='model file to write, e.g. '
-                        'models/tcsfm_synthetic.pt')
+                        'models/tcsfm_synthetic.pt (with --onnx: a folder)')
+    export.add_argument('--onnx', action='store_true',
+                        help='write depth.onnx, egomotion.onnx and tcsfm_onnx.json (inputs, '
+                             'pre-processing, constants) into the folder OUT instead; needs '
+                             "the extra: pip install 'tcsfm_ros[onnx]'")
+    export.add_argument('--preset', default=None,
+                        help="config of an authors' best_model.pt (authors_kitti)")
     export.set_defaults(handler=run_export)
     curves = subparsers.add_parser(
         'curves', help='plot training and validation loss curves of training runs',
@@ -25,8 +31,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_export(args) -> int:
-    """Export the checkpoint and print its SHA-256."""
+    """Export the checkpoint and print its SHA-256 (``--onnx``: the graphs and their JSON)."""
     from tcsfm_ros.core.checkpoint import CheckpointError
+    if args.onnx:
+        return run_export_onnx(args)
     from tcsfm_ros.training.export import export_model
 
     try:
@@ -35,6 +43,25 @@ def run_export(args) -> int:
         print(f'tcsfm export: {error}')
         return 2
     print(f'{digest}  {args.out}')
+    return 0
+
+
+def run_export_onnx(args) -> int:
+    """Write the ONNX graphs of the checkpoint and their JSON into the folder ``args.out``."""
+    from tcsfm_ros.core.backends import BackendError
+    from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
+    from tcsfm_ros.core.onnx_bundle import BUNDLE_JSON, write_onnx_bundle
+
+    try:
+        checkpoint = load_checkpoint(args.checkpoint, args.preset)
+        record = write_onnx_bundle(checkpoint.run_config, checkpoint.networks('cpu'), args.out,
+                                   source=str(args.checkpoint))
+    except (CheckpointError, BackendError, OSError) as error:
+        print(f'tcsfm export: {error}')
+        return 2
+    for kind, network in record['networks'].items():
+        print(f'{network["sha256"]}  {args.out}/{network["file"]}  {network["input"]["shape"]}')
+    print(f'wrote {args.out}/{BUNDLE_JSON}')
     return 0
 
 

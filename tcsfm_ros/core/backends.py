@@ -97,6 +97,10 @@ def export_onnx(network: nn.Module, example: torch.Tensor, kind: str) -> bytes:
     traced = traced.to(memory_format=torch.contiguous_format).eval()
     example = example.detach().to('cpu', torch.float32).contiguous()
     buffer = io.BytesIO()
+    with torch.no_grad():
+        # One call first: the egomotion network's standardised weights are then cached, and
+        # the trace records them as constants instead of re-standardising every call.
+        traced(example)
     with torch.no_grad(), warnings.catch_warnings():
         # The shape checks in forward() are constants of a traced graph: expected.
         warnings.simplefilter('ignore')

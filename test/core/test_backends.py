@@ -237,3 +237,32 @@ def test_pft_keeps_the_depth_network_in_torch(backend):
     assert 'pft.mode' in what['depth']['note'] and what['egomotion']['backend'] == backend
     with pytest.raises(BackendError, match='inference.backend: .* runs in float32'):
         tracker_forwards(inference, False, model, depth, pose, 'cpu', torch.float64)
+
+
+@pytest.mark.parametrize('backend', RUNTIMES[:1])
+def test_export_onnx_writes_the_graphs_and_their_json(tmp_path, capsys, backend):
+    import json
+
+    import onnxruntime
+
+    from tcsfm_ros.cli.main import main
+    out = tmp_path / 'onnx'
+    assert main(['export', str(SHIPPED), '--onnx', '--out', str(out)]) == 0
+    record = json.loads((out / 'tcsfm_onnx.json').read_text())
+    checkpoint = load_checkpoint(SHIPPED)
+    model = checkpoint.config.model
+    size = [model.image_height, model.image_width]
+    assert record['preprocessing']['network_input_hw'] == size
+    assert record['constants']['min_depth'] == model.min_depth
+    assert record['constants']['parameterisation'] == model.parameterisation.value
+    depth_net, pose_net = checkpoint.networks()
+    for kind, network, channels in (('depth', depth_net, 3), ('egomotion', pose_net, 6)):
+        entry = record['networks'][kind]
+        assert entry['input']['shape'] == ['batch', channels] + size
+        assert record['check'][kind]['max_abs_difference_from_torch'] < 1e-5
+        session = onnxruntime.InferenceSession(str(out / entry['file']))
+        x = torch.rand(2, channels, *size)
+        got = session.run(None, {entry['input']['name']: x.numpy()})[0]
+        with torch.no_grad():
+            assert abs(got - network(x).numpy()).max() < 1e-5
+    assert 'wrote' in capsys.readouterr().out
