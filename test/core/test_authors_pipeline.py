@@ -119,8 +119,10 @@ def _pose_errors(actual: np.ndarray, expected: np.ndarray):
     """Return (max translation difference m, max rotation angle rad) of relative poses."""
     actual, expected = _relative(actual), _relative(expected)
     translation = np.abs(actual[:, :3, 3] - expected[:, :3, 3]).max()
-    cosines = (np.einsum('nij,nij->n', actual[:, :3, :3], expected[:, :3, :3]) - 1) / 2
-    return translation, float(np.arccos(np.clip(cosines, -1, 1)).max())
+    # |R_a - R_b|_F = 2 sqrt(2) sin(angle / 2): well conditioned at small angles, unlike the
+    # arccos of the trace.
+    frobenius = np.linalg.norm(actual[:, :3, :3] - expected[:, :3, :3], axis=(1, 2))
+    return translation, float((2 * np.arcsin(np.clip(frobenius / np.sqrt(8), 0, 1))).max())
 
 
 def _check_inputs(stages, golden):

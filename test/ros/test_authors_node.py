@@ -126,6 +126,5 @@ def test_authors_checkpoint_through_the_node_equals_replay(inputs):
     assert len(odometry) == FRAMES
     live = np.stack([_pose(m) for m in odometry])
     assert np.abs(live[:, :3, 3] - poses[:, :3, 3]).max() < 1e-5
-    rotation = np.einsum('nji,njk->nik', live[:, :3, :3], poses[:, :3, :3])
-    angles = np.arccos(np.clip((np.trace(rotation, axis1=1, axis2=2) - 1) / 2, -1, 1))
-    assert angles.max() < 1e-5
+    frobenius = np.linalg.norm(live[:, :3, :3] - poses[:, :3, :3], axis=(1, 2))
+    assert (2 * np.arcsin(np.clip(frobenius / np.sqrt(8), 0, 1))).max() < 1e-5  # rad
