@@ -12,6 +12,7 @@ exponential, or the authors' Euler map for which negation stands in for the inve
 
 from typing import List, NamedTuple, Optional
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -202,3 +203,21 @@ def average_forward_inverse(xi_forward: torch.Tensor, xi_inverse: torch.Tensor,
     forward = motion_from_vector(xi_forward, parameterisation, integration)
     inverse = se3.inverse(motion_from_vector(xi_inverse, parameterisation, integration))
     return se3.exp(0.5 * (se3.log(forward) + se3.log(inverse)))
+
+
+def integrate_vectors(vectors, parameterisation: Parameterisation, integration: str = 'warp',
+                      start=None):
+    """Integrate per-frame 6-vectors ``[N,6]`` into camera poses ``[N+1,4,4]`` (float64 numpy).
+
+    ``pose[i+1] = pose[i] @ motion(v_i)^-1`` with ``motion`` = :func:`motion_from_vector`
+    (``target_T_source``), as :class:`~tcsfm_ros.core.tracker.Tracker` integrates frame by
+    frame; ``start`` (``[4,4]``, default identity) is ``pose[0]``. Translations are in the
+    vectors' unit (scale them first).
+    """
+    poses = [np.eye(4) if start is None else np.asarray(start, dtype=np.float64)]
+    vectors = torch.as_tensor(np.asarray(vectors, dtype=np.float64)).reshape(-1, 6)
+    if len(vectors):
+        motions = motion_from_vector(vectors, parameterisation, integration)
+        for step in se3.inverse(motions).numpy():
+            poses.append(poses[-1] @ step)
+    return np.stack(poses)

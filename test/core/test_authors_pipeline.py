@@ -27,8 +27,7 @@ from reference import load_json  # noqa: I100
 
 from tcsfm_ros.core.checkpoint import load_checkpoint
 from tcsfm_ros.core.config import Parameterisation
-from tcsfm_ros.core.coupling import motion_from_vector
-from tcsfm_ros.core.geometry import se3
+from tcsfm_ros.core.coupling import integrate_vectors
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.bags import BagReader
 from tcsfm_ros.evaluation.reference_weights import write_authors_checkpoint
@@ -107,12 +106,7 @@ def _relative(poses: np.ndarray) -> np.ndarray:
 
 def _integrate(vectors, start: np.ndarray) -> np.ndarray:
     """``est[i+1] = est[i] exp(v_i)^-1``: our step from the combined vector to the pose."""
-    poses = [start]
-    for vector in torch.as_tensor(np.asarray(vectors, dtype=np.float64)):
-        camera_T_previous = motion_from_vector(vector[None], Parameterisation.EULER_ADDITIVE,
-                                               'se3_exp')[0]
-        poses.append(poses[-1] @ se3.inverse(camera_T_previous).numpy())
-    return np.stack(poses)
+    return integrate_vectors(vectors, Parameterisation.EULER_ADDITIVE, 'se3_exp', start)
 
 
 def _pose_errors(actual: np.ndarray, expected: np.ndarray):
