@@ -30,7 +30,7 @@ from tcsfm_ros.core.checkpoint import CheckpointError
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.device import select_device
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
-from tcsfm_ros.core.tracker import Tracker
+from tcsfm_ros.core.tracker import Tracker, TrackerError
 from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
 from tcsfm_ros.ros import conversions
@@ -85,9 +85,9 @@ class VoNode(Node):
         inference = self.config.inference  # the pools once, before the first forward
         self._threads = apply_torch_threads(ThreadSettings.resolve(inference.threads,
                                                                    inference.inter_op_threads))
-        try:  # inference.backend: an absent extra, or a GPU/float64 with a CPU runtime
+        try:  # an absent backend extra; a dtype the device or the runtime cannot do
             self.tracker = Tracker(self.config, networks, self.device)
-        except BackendError as error:
+        except (BackendError, TrackerError) as error:
             raise StartupError(str(error)) from None
         self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
                                       self.params.path_max_length, self.params.lost_quality)
