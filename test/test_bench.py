@@ -166,6 +166,44 @@ def test_the_refinement_cost_is_measured_against_the_tracker(quick):
     assert 'egomotion.refine: photometric' in markdown
 
 
+def test_backend_figures_come_from_their_own_timings(quick):
+    results, markdown = quick
+    section = results['backends']
+    assert section['threads'] == 1 and 'torch' in section['installed']
+    for run in section['runs']:
+        rows = run['backends']
+        torch_ms = rows['torch']['median_ms']
+        for name, row in rows.items():
+            assert row['speedup_over_torch'] == pytest.approx(torch_ms / row['median_ms'])
+            rate = run['gflop_per_frame'] * 1e9 / (row['median_ms'] * 1e6)
+            assert row['gflops_per_s'] == pytest.approx(rate)
+            assert row['fraction_of_reference'] == pytest.approx(
+                rate / section['reference']['gflops_per_s'])
+            if name != 'torch':  # every backend computes what torch computes
+                assert row['difference_from_torch']['depth_relative'] < 1e-4
+                assert row['difference_from_torch']['pose_4_pass_abs'] < 1e-5
+    assert '## Inference backends (CPU)' in markdown
+
+
+def test_contention_trials_and_slowdowns(quick):
+    results, markdown = quick
+    section = results['contention']
+    assert section['competitors'] == ['busy loop, 1 thread', 'PyTorch matmul loop, 2 threads']
+    for run in section['runs']:
+        situations = run['situations']
+        assert list(situations) == ['alone'] + section['competitors']
+        alone = sorted(t['wall_s'] for t in situations['alone']['trials'])
+        median = alone[len(alone) // 2]
+        for s in situations.values():
+            assert len(s['trials']) == section['trials']
+            for trial in s['trials']:
+                assert trial['slowdown'] == pytest.approx(trial['wall_s'] / median)
+                assert trial['frames'] == section['max_frames']
+            assert s['worst_slowdown'] == max(t['slowdown'] for t in s['trials'])
+            assert s['max_trajectory_difference_m'] <= 1e-6  # same process, same numbers
+    assert '## Contention' in markdown
+
+
 def test_the_accuracy_section_needs_the_data_folder(tmp_path):
     base = [sys.executable, '-m', 'tcsfm_ros.cli.bench', '--sections', 'accuracy',
             '--out', str(tmp_path / 'out')]

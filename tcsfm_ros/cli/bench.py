@@ -6,8 +6,9 @@ The protocol is :mod:`tcsfm_ros.evaluation.bench`; this is its command line. Exa
     tcsfm bench --sections speed --device cuda     # what benchmarks/gpu.sh runs
     tcsfm bench --quick --data DATA_DIR --out /tmp/bench
 
-``--data`` is the test-data folder that holds ``kitti_odometry/`` (the real KITTI excerpts);
-the ``accuracy`` section needs it, the others do not.
+``--data`` is the test-data folder that holds ``kitti_odometry/`` (the real KITTI excerpts)
+and ``bags/kitti06_0-50``; the ``accuracy`` section needs it, ``contention`` replays the bag
+(skipped without it), the others do not.
 """
 
 import argparse
@@ -29,7 +30,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f'comma-separated subset of {",".join(SECTIONS)} (default: all)')
     parser.add_argument('--data', metavar='DIR',
                         help='test-data folder holding kitti_odometry/ (the real KITTI '
-                             'excerpts); required by the accuracy section')
+                             'excerpts; required by the accuracy section) and '
+                             'bags/kitti06_0-50 (replayed by the contention section)')
     parser.add_argument('--device', default='cpu', help='cpu | cuda | cuda:N | auto')
     parser.add_argument('--threads', type=int, default=2,
                         help='torch.set_num_threads (default 2: this machine)')

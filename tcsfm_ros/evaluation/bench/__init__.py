@@ -8,6 +8,12 @@ from that run, so the load of the machine cancels as far as it can. Sections:
   192x640 and of the shipped one at its own size for 1, 2, 4 and 8 passes, FLOPs per frame,
   one PFT epoch, the whole tracker per frame with the photometric pose refinement off and on,
   and the before/after of the speed-up options.
+* ``backends`` (:mod:`~tcsfm_ros.evaluation.bench.backends`): depth + 4-pass egomotion on
+  every installed ``inference.backend`` at 192x640 and at the shipped size, interleaved: ms,
+  GFLOP/s, fraction of the matmul rate of the same run, speed-up over torch, difference.
+* ``contention`` (:mod:`~tcsfm_ros.evaluation.bench.contention`): ``tcsfm replay`` of the
+  KITTI 06 bag alone, beside a busy loop and beside a 2-thread PyTorch matmul loop, several
+  trials each, per waiting policy and backend: per-frame times, slowdown, same trajectory.
 * ``node`` (:mod:`~tcsfm_ros.evaluation.bench.node`, the ROS part in
   :mod:`tcsfm_ros.ros.bench_node`): image-in -> Odometry-out latency of ``vo_node`` over real
   ROS 2 in a loopback-only network namespace, minus the tracker's own time, and the sustained

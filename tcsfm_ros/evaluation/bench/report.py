@@ -7,13 +7,17 @@ it can); each verdict says by how much it is met or missed.
 import math
 from typing import Dict, List, Sequence
 
+from tcsfm_ros.evaluation.bench.backends import backend_tables, fastest_exact
+from tcsfm_ros.evaluation.bench.contention import contention_tables
 from tcsfm_ros.evaluation.bench.speed import PAPER_MS, PASSES
 from tcsfm_ros.evaluation.bench.timing import KITTI_SIZE
 
 #: The targets the verdicts compare with (ratios; the GPU one in ms).
 TARGETS = {'model_flop_rate_fraction_min': 0.5, 'four_over_one_max': 1.4,
            'node_overhead_fraction_max': 0.05, 'gpu_depth_plus_four_pass_ms_max': 5.0,
-           'refine_fraction_of_tracker_max': 0.3}
+           'refine_fraction_of_tracker_max': 0.3, 'backend_speedup_min': 1.5,
+           'backend_flop_rate_fraction_min': 0.7, 'contention_slowdown_max': 2.5,
+           'contention_trajectory_difference_m_max': 1e-6}
 
 
 def _accuracy_tables(accuracy) -> List[str]:
@@ -81,6 +85,7 @@ def verdicts(results: Dict[str, object]) -> List[Dict[str, object]]:
             rows.append(_verdict(f'{speed["device"]}: depth + 4 passes at 192x640 (ms)', ms,
                                  TARGETS['gpu_depth_plus_four_pass_ms_max'],
                                  higher_is_better=False))
+    rows += _backend_verdicts(results.get('backends'), results.get('contention'))
     node = results.get('node')
     if node and 'skipped' not in node:
         for label, result in node.items():
@@ -90,6 +95,35 @@ def verdicts(results: Dict[str, object]) -> List[Dict[str, object]]:
                                          figures['overhead_fraction_of_tracker'],
                                          TARGETS['node_overhead_fraction_max'],
                                          higher_is_better=False))
+    return rows
+
+
+def _backend_verdicts(backends, contention) -> List[Dict[str, object]]:
+    """Return the verdicts of the backends (the fastest one) and contention sections."""
+    rows = []
+    if backends and 'skipped' not in backends:
+        for run in backends['runs']:
+            best = run['backends'][fastest_exact(run)]
+            name = f'fastest exact backend ({fastest_exact(run)}, {run["label"]})'
+            rows.append(_verdict(f'{name}: speed-up over torch', best['speedup_over_torch'],
+                                 TARGETS['backend_speedup_min'], higher_is_better=True))
+            rows.append(_verdict(f'{name}: fraction of the float32 matmul rate',
+                                 best['fraction_of_reference'],
+                                 TARGETS['backend_flop_rate_fraction_min'],
+                                 higher_is_better=True))
+    if contention and 'skipped' not in contention:
+        for run in contention['runs']:
+            for situation, s in run['situations'].items():
+                if situation == 'alone':
+                    continue
+                rows.append(_verdict(f'replay beside {situation}, worst trial ({run["variant"]})'
+                                     ', slowdown', s['worst_slowdown'],
+                                     TARGETS['contention_slowdown_max'], higher_is_better=False))
+            difference = max(s['max_trajectory_difference_m']
+                             for s in run['situations'].values())
+            rows.append(_verdict(f'same trajectory under contention ({run["variant"]}), m',
+                                 difference, TARGETS['contention_trajectory_difference_m_max'],
+                                 higher_is_better=False))
     return rows
 
 
@@ -257,6 +291,11 @@ def render(results: Dict[str, object], gpu: Sequence[Dict[str, object]] = ()) ->
                      '`benchmarks/gpu.sh` (ROS-free core only, under 6 minutes) writes '
                      '`benchmarks/gpu_<card>.json` on a machine with one; this report includes '
                      'it when it is committed.')
+    if 'backends' in results:
+        lines += ['', '## Inference backends (CPU)', ''] + backend_tables(results['backends'])
+    if 'contention' in results:
+        lines += ['', '## Contention (replay beside other processes)', '']
+        lines += contention_tables(results['contention'])
     if 'node' in results:
         lines += ['', '## Node overhead (vo_node over real ROS 2)', '']
         lines += _node_tables(results['node'])

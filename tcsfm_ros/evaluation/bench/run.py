@@ -15,12 +15,16 @@ import time
 from typing import Dict, List, Optional, Sequence
 
 from tcsfm_ros.evaluation.bench.accuracy import accuracy_section, BenchError, kitti_root
+from tcsfm_ros.evaluation.bench.backends import backends_section
+from tcsfm_ros.evaluation.bench.contention import contention_section
 from tcsfm_ros.evaluation.bench.node import node_section
 from tcsfm_ros.evaluation.bench.report import render, TARGETS, verdicts
 from tcsfm_ros.evaluation.bench.speed import PAPER_MS, speed_section
 
 #: The sections, in the order they run.
-SECTIONS = ('speed', 'node', 'accuracy')
+SECTIONS = ('speed', 'backends', 'contention', 'node', 'accuracy')
+#: The bag the contention section replays, under the ``data`` folder.
+CONTENTION_BAG = 'bags/kitti06_0-50'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +37,8 @@ class BenchSettings:
         device: ``cpu | cuda | cuda:N | auto``.
         threads: ``torch.set_num_threads``.
         model: checkpoint of the accuracy section (None: the shipped model).
-        data: the test-data folder holding ``kitti_odometry/`` (needed by ``accuracy``).
+        data: the test-data folder holding ``kitti_odometry/`` (needed by ``accuracy``) and
+            ``bags/kitti06_0-50`` (replayed by ``contention``, which is skipped without it).
         command: the command line recorded in the results.
 
     """
@@ -85,6 +90,13 @@ def run_bench(settings: BenchSettings) -> Dict[str, object]:
     if 'speed' in settings.sections:
         print('speed ...', flush=True)
         results['speed'] = speed_section(device, settings.quick, settings.threads)
+    if 'backends' in settings.sections:
+        print('backends ...', flush=True)
+        results['backends'] = backends_section(device, settings.quick, settings.threads)
+    if 'contention' in settings.sections:
+        print('contention ...', flush=True)
+        bag = str(Path(settings.data) / CONTENTION_BAG) if settings.data else None
+        results['contention'] = contention_section(settings.quick, settings.threads, bag)
     if 'node' in settings.sections:
         print('node ...', flush=True)
         results['node'] = node_section(settings.quick, settings.threads)
