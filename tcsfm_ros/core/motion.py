@@ -226,11 +226,12 @@ class MotionPrior:
         by), ``motion_rotation_change_deg`` (angle of the rotation change),
         ``motion_contradiction`` (the first above ``contradiction_deg`` on a step of at least
         ``min_step_m``), ``motion_reverse`` (nonholonomic moving backwards) and
-        ``motion_contradictions`` (count since :meth:`reset`). ``free`` returns the motion
-        unchanged with NaN angles.
+        ``motion_contradictions`` (count since :meth:`reset`). ``free``, and a motion with a
+        non-finite entry, return it unchanged with NaN angles.
         """
         cfg = self.config
-        if cfg.model is MotionModel.FREE:
+        if cfg.model is MotionModel.FREE or not np.isfinite(previous_T_camera).all():
+            # A non-finite motion is left for the session's guard, and does not vote.
             return previous_T_camera, dict(NO_PRIOR, motion_contradictions=self.contradictions)
         estimated = base_motion(np.asarray(previous_T_camera, dtype=np.float64),
                                 self.base_T_camera)

@@ -199,6 +199,14 @@ def test_short_steps_neither_vote_nor_count():
     assert fields['motion_reverse'] and not fields['motion_contradiction']
 
 
+def test_a_non_finite_motion_passes_untouched_and_does_not_vote():
+    prior = _prior('nonholonomic', allow_reverse=True, reverse_frames=1)
+    broken = np.full((4, 4), np.nan)
+    out, fields = prior.apply(broken)
+    assert out is broken and math.isnan(fields['motion_translation_change_deg'])
+    assert prior.direction == 1 and prior.contradictions == 0
+
+
 def test_free_is_the_identity_and_reports_no_prior():
     step = _arc(7.0, 1.0)
     step[1, 3] += 2.0
