@@ -1,9 +1,11 @@
 """Inference backends and thread settings (:mod:`tcsfm_ros.core.backends`, ``core.threads``).
 
 Numerics on the golden fill-B weights of ``shared/reference`` (the authors' architecture) and
-on the shipped model (ours): each backend gives the depth of torch within 1e-4 relative and the
-4-pass forward/inverse pose within 1e-5, and the 4-pass pose still meets the golden numbers of
-the authors' code. The thread settings are read back from torch and from the runtimes.
+on the shipped model (ours): each backend gives the depth of torch within 1e-4 relative and
+each egomotion pass, and the 4-pass forward/inverse pose, within 1e-5 on the inputs of torch's
+own 4-pass run; its first pass meets the golden numbers of the authors' code; the whole
+tracker with the shipped model gives the same Estimates as torch. The thread settings are read
+back from torch and from the runtimes.
 """
 
 import importlib.util
@@ -52,53 +54,70 @@ def _shipped():
             (model.image_height, model.image_width), (model.min_depth, model.max_depth))
 
 
+class _Recorder:
+    """A network forward that keeps every input it is given (the egomotion passes')."""
+
+    def __init__(self, network):
+        self.network, self.inputs = network, []
+
+    def __call__(self, x):
+        self.inputs.append(x.clone())
+        return self.network(x)
+
+
 def _compare(depth_net, pose_net, parameterisation, convention, size, k, backend, bounds):
+    """Check the backend against torch on the inputs torch's own 4-pass run gives each pass.
+
+    Depth within 1e-4 relative; every pass's output, and their sum (the 4-pass pose), within
+    1e-5. Each pass is fed torch's input: the 4-pass pose is only piecewise continuous in the
+    network outputs (pass n > 1 sees the target times the warp's valid mask), and with the
+    random fill-B weights a pixel on the mask's edge amplifies a 1e-6 difference of pass 3 into
+    ~1e-4 at pass 4 (the golden's own float32 tolerance for 4 passes at 192x640 is 4e-4 for
+    that reason); the end-to-end check is on the trained model (test_tracker_estimate_...).
+    """
     target, source = reference_images(*size, torch.float32)
     depth_fn = network_runner(depth_net, backend, target, 'depth', ONE_THREAD)
-    stacked = torch.zeros(2, 6, *size)
-    pose_fn = network_runner(pose_net, backend, stacked, 'egomotion', ONE_THREAD)
-    out = {}
+    pose_fn = network_runner(pose_net, backend, torch.zeros(2, 6, *size), 'egomotion',
+                             ONE_THREAD)
+    recorder = _Recorder(pose_net)
     with torch.inference_mode():
-        for name, depth_call, pose_call in (('torch', depth_net, pose_net),
-                                            (backend, depth_fn, pose_fn)):
-            sigma_t, sigma_s = depth_call(target), depth_call(source)
-            depth_t = disparity_to_depth(sigma_t, *bounds)[1]
-            depth_s = disparity_to_depth(sigma_s, *bounds)[1]
-            forward, inverse = forward_inverse_egomotion(
-                pose_call, target, source, depth_t, depth_s, k, 4, parameterisation,
-                convention, final_warp=False)
-            out[name] = (torch.cat([sigma_t, sigma_s]), forward.xi, inverse.xi)
-    reference, other = out['torch'], out[backend]
-    relative = ((other[0] - reference[0]).abs() / reference[0].abs()).max().item()
+        sigma = torch.cat([depth_net(target), depth_net(source)])
+        other_sigma = torch.cat([depth_fn(target), depth_fn(source)])
+        depth_t, depth_s = (disparity_to_depth(x, *bounds)[1] for x in sigma.split(1))
+        forward, inverse = forward_inverse_egomotion(
+            recorder, target, source, depth_t, depth_s, k, 4, parameterisation, convention,
+            final_warp=False)
+        reference = torch.stack([pose_net(x) for x in recorder.inputs])
+        other = torch.stack([pose_fn(x) for x in recorder.inputs])
+    relative = ((other_sigma - sigma).abs() / sigma.abs()).max().item()
     assert relative <= 1e-4, f'{backend} depth differs from torch by {relative:.3g} relative'
-    for index in (1, 2):
-        error = (other[index] - reference[index]).abs().max().item()
-        assert error <= 1e-5, f'{backend} 4-pass pose differs from torch by {error:.3g}'
+    assert len(recorder.inputs) == 4
+    error = (other - reference).abs().max().item()
+    assert error <= 1e-5, f'{backend} pass outputs differ from torch by {error:.3g}'
+    pose = other.sum(0)
+    assert torch.allclose(reference.sum(0), torch.cat([forward.xi, inverse.xi]), atol=1e-6)
+    error = (pose - reference.sum(0)).abs().max().item()
+    assert error <= 1e-5, f'{backend} 4-pass pose differs from torch by {error:.3g}'
     return other
 
 
+@pytest.mark.parametrize('size', [(64, 192), pytest.param((192, 640), marks=pytest.mark.slow)],
+                         ids=['64x192', '192x640'])
 @pytest.mark.parametrize('backend', RUNTIMES)
-def test_golden_fill_b_same_as_torch_and_golden(backend):
+def test_golden_fill_b_same_as_torch_and_golden(backend, size):
     golden = load_json('tcsfm_golden_outputs.json')
-    size, key = (64, 192), 'fillB_64x192'
-    k = torch.tensor(golden['inputs']['sizes']['64x192']['K'], dtype=torch.float32)[None]
+    name = f'{size[0]}x{size[1]}'
+    case, tolerances = golden['cases'][f'fillB_{name}'], golden['tolerances'][f'fillB_{name}']
+    k = torch.tensor(golden['inputs']['sizes'][name]['K'], dtype=torch.float32)[None]
     depth_net, pose_net, parameterisation, convention = _fill_b()
-    # The golden depth comes from the golden sigmoid: the real head, in the golden units.
-    target, source = reference_images(*size, torch.float32)
-    runner = network_runner(depth_net, backend, target, 'depth', ONE_THREAD)
-    with torch.inference_mode():
-        sigma = runner(target)
-    case, tolerances = golden['cases'][key], golden['tolerances'][key]
-    expected = case['depth_network']['sigmoid_disp_target']['stats']['mean']
-    assert abs(sigma.double().mean().item() - expected) < 1e-5
-    _, forward_xi, _ = _compare(depth_net, pose_net, parameterisation, convention, size, k,
-                                backend, (0.06, 2.67))
-    group = 'iterative: accumulated xi after 4 iterations'
+    outputs = _compare(depth_net, pose_net, parameterisation, convention, size, k, backend,
+                       (0.06, 2.67))
+    # Pass 1 of the backend against the authors' code itself (forward direction).
+    group = 'pose: first-iteration xi (fwd and inv)'
     tol = tolerances[group]['recommended_abs_tolerance_float32']
-    error = (forward_xi[0].double() - torch.tensor(
-        case['iterative_egomotion']['iterations_4']['xi_fwd_accumulated'],
-        dtype=torch.float64)).abs().max().item()
-    assert error <= tol, f'{backend}: 4-pass xi off the golden by {error:.3g} > {tol:.3g}'
+    expected = torch.tensor(case['pose_network_first_iteration']['xi_fwd'])
+    error = (outputs[0, 0] - expected).abs().max().item()
+    assert error <= tol, f'{backend}: first-pass xi off the golden by {error:.3g} > {tol:.3g}'
 
 
 @pytest.mark.parametrize('backend', RUNTIMES)
@@ -175,51 +194,45 @@ def test_passive_waiting_keeps_a_users_choice():
     assert prefer_passive_waiting(environ) is False and environ['OMP_WAIT_POLICY'] == 'ACTIVE'
 
 
-def _reference_frames(size):
-    """Return the golden inputs (README §3) as uint8 frames: the source, then the target."""
-    target, source = reference_images(*size)
-    return [(255 * image[0].permute(1, 2, 0)).round().to(torch.uint8).numpy()
-            for image in (source, target)]
+def _street_frames(camera, count=5):
+    """Return ``count`` uint8 frames of the synthetic street, driving 0.8 m per frame."""
+    from tcsfm_ros.core.geometry import se3
+    from tcsfm_ros.data.street import StreetScene
+    scene = StreetScene(seed=7, half_width_m=5.0)
+    step = se3.exp(torch.tensor([0.0, 0.0, 0.8, 0.0, -0.01, 0.0], dtype=torch.float64))
+    pose, frames = torch.eye(4, dtype=torch.float64), []
+    for _ in range(count):
+        image, _ = scene.render(camera, pose)
+        frames.append((image.permute(1, 2, 0).numpy() * 255).astype('uint8'))
+        pose = pose @ step
+    return frames
 
 
 @pytest.mark.parametrize('backend', RUNTIMES)
 def test_tracker_estimate_same_as_torch(backend):
-    """The whole tracker (authors' pipeline, fill-B weights): the same Estimate as torch.
-
-    On the golden inputs and camera. The 4-pass pose is only piecewise continuous in the
-    network outputs: pass n > 1 sees the target times the warp's valid mask, so a pixel whose
-    projection sits on the image border can flip with a 1e-7 difference and move the next
-    pass by ~1e-4 (seen on other frames with either runtime, and between torch builds alike).
-    """
-    import dataclasses
-
-    from tcsfm_ros.core.config import Config
+    """The whole tracker with the shipped model: the same Estimates as torch, frame by frame."""
     from tcsfm_ros.core.geometry.camera import Intrinsics
     from tcsfm_ros.core.tracker import Tracker
-    size = (64, 192)
-    golden_k = load_json('tcsfm_golden_outputs.json')['inputs']['sizes']['64x192']['K']
-    config = Config.authors_kitti()
-    config = dataclasses.replace(config, model=dataclasses.replace(
-        config.model, image_height=size[0], image_width=size[1]))
-    config = config.with_overrides({'scale.mode': 'network', 'input.jpeg_quality': 0})
-    camera = Intrinsics(golden_k[0][0], golden_k[1][1], golden_k[0][2], golden_k[1][2],
-                        size[1], size[0])
+    checkpoint = load_checkpoint(SHIPPED)
+    model = checkpoint.config.model
+    camera = Intrinsics(718.856, 718.856, 607.1928, 185.2157, 1241, 376).scaled(
+        model.image_width, model.image_height)
+    frames = _street_frames(camera)
     estimates = {}
     for name in ('torch', backend):
-        depth_net, pose_net, _, _ = _fill_b()
-        tracker = Tracker(config.with_overrides({'inference.backend': name}),
-                          (depth_net, pose_net))
+        config = checkpoint.run_config.with_overrides({'inference.backend': name})
+        tracker = Tracker(config, checkpoint.networks())
         assert tracker.forwards['depth']['backend'] == name == \
             tracker.forwards['egomotion']['backend']
         estimates[name] = [tracker.track((i + 1) * 100_000_000, frame, camera)
-                           for i, frame in enumerate(_reference_frames(size))]
+                           for i, frame in enumerate(frames)]
     for reference, other in zip(estimates['torch'], estimates[backend]):
         relative = (abs(other.depth - reference.depth) / reference.depth).max()
         assert relative <= 1e-4, f'depth {relative:.3g} relative'
         motion = other.previous_T_camera - reference.previous_T_camera
         motion[:3, 3] /= reference.scale  # network units, as the pose vector
         assert abs(motion).max() <= 1e-5, f'pose {abs(motion).max():.3g}'
-    assert abs(estimates['torch'][1].previous_T_camera[:3, 3]).max() > 1e-3  # it moved
+    assert abs(estimates['torch'][-1].previous_T_camera[:3, 3]).max() > 0.1  # it moved
 
 
 @pytest.mark.parametrize('backend', RUNTIMES)
