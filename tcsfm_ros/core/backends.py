@@ -27,7 +27,7 @@ import warnings
 import torch
 from torch import nn
 
-from tcsfm_ros.core.threads import ThreadSettings
+from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 
 #: The backends of ``inference.backend``.
 BACKENDS = ('torch', 'onnxruntime', 'openvino')
@@ -256,7 +256,10 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
         device: the tracker's; another backend than torch needs the CPU.
         dtype: the tracker's; another backend than torch needs float32.
 
-    Raises :class:`BackendError` naming the setting at fault.
+    A non-zero ``inference.threads`` also sizes torch's own pools
+    (:func:`~tcsfm_ros.core.threads.apply_torch_threads`), so ``--set inference.threads=N``
+    holds for ``tcsfm replay``, ``eval`` and ``bench`` as for the node. Raises
+    :class:`BackendError` naming the setting at fault.
     """
     backend = inference.backend
     if backend != 'torch':
@@ -267,6 +270,8 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
             raise BackendError(f'inference.backend: {backend} runs in float32; '
                                f'inference.dtype is {str(dtype).replace("torch.", "")}')
     threads = ThreadSettings.resolve(inference.threads, inference.inter_op_threads)
+    if inference.threads:  # given explicitly: torch's pools too (vo_node sizes them always)
+        apply_torch_threads(threads)
     height, width = model.image_height, model.image_width
     depth_backend = 'torch' if pft_on else backend
     depth = network_runner(depth_network, depth_backend, torch.zeros(1, 3, height, width),

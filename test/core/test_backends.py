@@ -244,8 +244,13 @@ def test_pft_keeps_the_depth_network_in_torch(backend):
     depth = DepthNetwork(8).eval()
     pose = EgomotionNetwork(channels=(8,) * 7).eval()
     inference = Config().inference.__class__(backend=backend, threads=1)
-    depth_fn, pose_fn, what = tracker_forwards(inference, True, model, depth, pose, 'cpu',
-                                               torch.float32)
+    before = torch.get_num_threads()
+    try:
+        depth_fn, pose_fn, what = tracker_forwards(inference, True, model, depth, pose, 'cpu',
+                                                   torch.float32)
+        assert torch.get_num_threads() == 1 == what['depth']['intra_op']  # torch's pool too
+    finally:
+        torch.set_num_threads(before)
     assert depth_fn is depth and what['depth']['backend'] == 'torch'
     assert 'pft.mode' in what['depth']['note'] and what['egomotion']['backend'] == backend
     with pytest.raises(BackendError, match='inference.backend: .* runs in float32'):
