@@ -74,13 +74,19 @@ def replay_once(bag: str, out: Path, variant, threads: int, max_frames: Optional
     if max_frames:
         command += ['--max-frames', str(max_frames)]
     started = time.perf_counter()
-    child = subprocess.run(command, env=env, capture_output=True, text=True, timeout=timeout_s)
+    try:
+        child = subprocess.run(command, env=env, capture_output=True, text=True,
+                               timeout=timeout_s)
+    except subprocess.TimeoutExpired:  # a stalled trial is a result, not a crash
+        return {'wall_s': timeout_s, 'process_s': timeout_s, 'frame_mean_ms': float('nan'),
+                'frame_max_ms': float('nan'), 'frames': 0, 'timed_out': True,
+                'trajectory': None}
     process_s = time.perf_counter() - started
     if child.returncode != 0:
         raise RuntimeError(f'replay failed ({child.returncode}): {child.stderr[-2000:]}')
     metrics = json.loads((out / 'metrics.json').read_text())
     frame = metrics['timings_ms']['frame_wall']
-    return {'wall_s': metrics['wall_s'], 'process_s': process_s,
+    return {'wall_s': metrics['wall_s'], 'process_s': process_s, 'timed_out': False,
             'frame_mean_ms': frame['mean'], 'frame_max_ms': frame['max'],
             'frames': frame['count'],
             'trajectory': np.loadtxt(out / 'odom_T_base.kitti.txt').reshape(-1, 3, 4)}
@@ -117,8 +123,9 @@ def _summarise(variant, results) -> Dict[str, object]:
     for situation, rows in results.items():
         trials = []
         for row in rows:
+            same_shape = row['trajectory'] is not None and row['trajectory'].shape == first.shape
             difference = float(np.abs(row['trajectory'][:, :, 3] - first[:, :, 3]).max()) \
-                if row['trajectory'].shape == first.shape else float('inf')
+                if same_shape else float('inf')
             trials.append({k: v for k, v in row.items() if k != 'trajectory'} | {
                 'slowdown': row['wall_s'] / alone_s, 'trajectory_difference_m': difference})
         worst = max(trials, key=lambda t: t['wall_s'])
