@@ -6,17 +6,12 @@ in ``all`` queue mode with the same checkpoint, device and torch threads. The no
 the same frames (same stamps, in order) with poses within 1e-5 m and 1e-5 rad of the replay's.
 """
 
-import time
-import uuid
-
 import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from nav_msgs.msg import Odometry  # noqa: E402,I100 (after the importorskip)
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from live import odometry_pose, play_into_node  # noqa: E402,I100 (after the importorskip)
 import torch  # noqa: E402
 
 from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402
@@ -25,14 +20,10 @@ from tcsfm_ros.data.bags import BagReader  # noqa: E402
 from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa: E402
 from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
-from tcsfm_ros.ros.play import play  # noqa: E402
-from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
-from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
 
 HEIGHT, WIDTH, FRAMES = 64, 192, 20
 MODEL = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
                     egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture(scope='module')
@@ -53,52 +44,14 @@ def _stamp_ns(msg):
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def _pose(msg):
-    from tcsfm_ros.core.geometry.rotations import quaternion_to_matrix as quat_to_rot
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    pose = np.eye(4)
-    pose[:3, :3] = quat_to_rot(np.array([q.x, q.y, q.z, q.w]))
-    pose[:3, 3] = [p.x, p.y, p.z]
-    return pose
-
-
 def _live(bag, checkpoint, expected, timeout_s=120.0):
     """Play ``bag`` into a vo_node over DDS; return the Odometry messages it published."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    namespace = '/eq' + uuid.uuid4().hex[:8]
     with BagReader(bag) as reader:
         topics = reader.topics()
     image_topic = [t for t, m in topics.items() if m == 'sensor_msgs/msg/Image'][0]
     info_topic = [t for t, m in topics.items() if m == 'sensor_msgs/msg/CameraInfo'][0]
-    node = VoNode(context=context, namespace=namespace,
-                  cli_args=['--ros-args', '-r', f'image:={image_topic}',
-                            '-r', f'camera_info:={info_topic}'],
-                  parameter_overrides=[Parameter('model_path', value=str(checkpoint)),
-                                       Parameter('queue.mode', value='all'),
-                                       Parameter('device', value='cpu')])
-    listener = rclpy.create_node('listener', context=context, namespace=namespace)
-    odometry = []
-    listener.create_subscription(Odometry, 'odom', odometry.append, RELIABLE)
-    spinner = Spinner(context, [node, listener]).start()
-    try:
-        # Wait until the listener has matched the node's publisher as well.
-        deadline = time.monotonic() + 10
-        while listener.count_publishers(f'{namespace}/odom') == 0 and \
-                time.monotonic() < deadline:
-            time.sleep(0.05)
-        stats = play(bag, rate=4.0, wait_for_subscribers_s=10.0, delay_s=0.3,
-                     topics=[image_topic, info_topic], log=lambda *_: None)
-        assert stats.published[image_topic] == FRAMES
-        deadline = time.monotonic() + timeout_s
-        while len(odometry) < expected and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)  # anything extra would arrive now
-    finally:
-        spinner.stop()
-        node.destroy_node()
-        listener.destroy_node()
-        rclpy.try_shutdown(context=context)
+    odometry, _ = play_into_node(bag, {'model_path': str(checkpoint)}, image_topic, info_topic,
+                                 FRAMES, expected, timeout_s=timeout_s)
     return odometry
 
 
@@ -116,7 +69,7 @@ def test_replay_and_the_live_node_give_the_same_trajectory(inputs):
     odometry = _live(bag, checkpoint, expected=FRAMES)
     assert [_stamp_ns(m) for m in odometry] == [r.stamp_ns for r in tracked], \
         'the node published other frames than replay tracked'
-    live = np.stack([_pose(m) for m in odometry])
+    live = np.stack([odometry_pose(m) for m in odometry])
     assert np.abs(live[:, :3, 3] - poses[:, :3, 3]).max() < 1e-5
     rotation = np.einsum('nji,njk->nik', live[:, :3, :3], poses[:, :3, :3])
     angles = np.arccos(np.clip((np.trace(rotation, axis1=1, axis2=2) - 1) / 2, -1, 1))

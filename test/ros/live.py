@@ -1,0 +1,81 @@
+"""Play a bag into an in-process ``vo_node`` over DDS and collect its odometry (ROS tests).
+
+A plain module shared by the equivalence tests (pytest's conftest is not importable).
+"""
+
+import time
+import uuid
+
+from nav_msgs.msg import Odometry
+import numpy as np
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from tcsfm_ros.ros.play import play
+from tcsfm_ros.ros.spinning import Spinner
+from tcsfm_ros.ros.vo_node import VoNode
+
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def odometry_pose(msg) -> np.ndarray:
+    """Return the ``[4,4]`` pose of an Odometry message."""
+    from tcsfm_ros.core.geometry.rotations import quaternion_to_matrix
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    pose = np.eye(4)
+    pose[:3, :3] = quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+    pose[:3, 3] = [p.x, p.y, p.z]
+    return pose
+
+
+def play_into_node(bag, parameters: dict, image_topic: str, info_topic: str, frames: int,
+                   expected: int, rate: float = 4.0, timeout_s: float = 120.0,
+                   read_back=()):
+    """Play ``bag``'s image and CameraInfo topics into a vo_node (queue ``all``, CPU).
+
+    Args:
+        bag: the bag to play.
+        parameters: the node's parameter overrides (``{'model_path': ...}``).
+        image_topic, info_topic: the bag's topics (remapped onto the node's).
+        frames: image messages the bag holds (checked against what was played).
+        expected: Odometry messages to wait for (up to ``timeout_s`` s after playing).
+        rate: playback speed factor.
+        read_back: parameter names whose values the node had after start-up.
+
+    Returns:
+        ``(odometry messages, {name: value} of read_back)``.
+
+    """
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    namespace = '/live' + uuid.uuid4().hex[:8]
+    overrides = dict({'queue.mode': 'all', 'device': 'cpu'}, **parameters)
+    node = VoNode(context=context, namespace=namespace,
+                  cli_args=['--ros-args', '-r', f'image:={image_topic}',
+                            '-r', f'camera_info:={info_topic}'],
+                  parameter_overrides=[Parameter(n, value=v) for n, v in overrides.items()])
+    values = {name: node.get_parameter(name).value for name in read_back}
+    listener = rclpy.create_node('listener', context=context, namespace=namespace)
+    odometry = []
+    listener.create_subscription(Odometry, 'odom', odometry.append, RELIABLE)
+    spinner = Spinner(context, [node, listener]).start()
+    try:
+        # Wait until the listener has matched the node's publisher as well.
+        deadline = time.monotonic() + 10
+        while listener.count_publishers(f'{namespace}/odom') == 0 and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
+        stats = play(bag, rate=rate, wait_for_subscribers_s=10.0, delay_s=0.3,
+                     topics=[image_topic, info_topic], log=lambda *_: None)
+        assert stats.published[image_topic] == frames
+        deadline = time.monotonic() + timeout_s
+        while len(odometry) < expected and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # anything extra would arrive now
+    finally:
+        spinner.stop()
+        node.destroy_node()
+        listener.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return odometry, values
