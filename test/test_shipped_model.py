@@ -39,7 +39,8 @@ def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
     from tcsfm_ros.training.export import verify_sums
 
     models = Path(__file__).resolve().parent.parent / 'models'
-    assert dict(verify_sums(models)) == {SHIPPED_MODEL_NAME: True}
+    sums = dict(verify_sums(models))  # the default, and the second file of MODEL_CARD.md
+    assert sums == {SHIPPED_MODEL_NAME: True, 'tcsfm_real_finetune.pt': True}
     raw = torch.load(models / SHIPPED_MODEL_NAME, map_location='cpu', weights_only=True)
     assert {t.dtype for t in raw['depth_state_dict'].values() if t.is_floating_point()} == \
         {torch.float16}
