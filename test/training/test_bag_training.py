@@ -45,9 +45,9 @@ def _calibration(d=D) -> CameraInfoData:
                           distortion_model='plumb_bob', width=WIDTH, height=HEIGHT)
 
 
-def _write(path: Path, images, camera=True, bad_at=BAD_AT) -> Path:
+def _write(path: Path, images, camera=True, bad_at=BAD_AT, storage='mcap') -> Path:
     """Write a bag: a CameraInfo per frame, the stamp gap, a float image the node refuses."""
-    with BagWriter(path) as writer:
+    with BagWriter(path, storage=storage) as writer:
         for i, image in enumerate(images):
             if camera:
                 writer.write_camera_info('/camera/camera_info', _stamp(i),
@@ -107,6 +107,13 @@ def test_a_gap_splits_the_segments_and_a_bad_frame_is_counted_not_bridged(bag):
     assert [[f.name[-2:] for f in s] for s in strided.segments] == [
         ['00', '02', '04'], ['06', '08'], ['11', '13']]
     assert strided.skipped == 6
+    # The same from a sqlite3 bag.
+    sqlite = read_bag_segments(_write(bag.parent / 'drive_db3', _images(FRAMES),
+                                      storage='sqlite3'), _keep, max_gap_s=1.0)
+    assert [[f.name[-6:] for f in s] for s in sqlite.segments] == \
+        [[f.name[-6:] for f in s] for s in found.segments]
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(sqlite.segments[2],
+                                                                found.segments[2]))
 
 
 def test_frames_are_undistorted_with_the_camera_info_as_the_node(bag):
