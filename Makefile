@@ -16,9 +16,11 @@ $(VPY):
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --upgrade pip
 
+# The optional inference backends (onnx, openvino extras) are installed too, so that the suite
+# checks their numerics; the package itself never needs them.
 $(STAMP): $(VPY) setup.py setup.cfg package.xml
 	$(VPY) -m pip install '$(TORCH_PIN)'
-	$(VPY) -m pip install -e '.[ros,dev]'
+	$(VPY) -m pip install -e '.[ros,dev,onnx,openvino]'
 	touch $@
 
 # DDS sends discovery traffic on every interface, so the whole test run happens inside a
