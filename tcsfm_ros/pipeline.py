@@ -40,7 +40,7 @@ from tcsfm_ros.core.session import (FAILED, LOST_QUALITY, NON_FINITE, pose_covar
                                     REJECTED, SKIPPED, Step, TRACKED, TrackingSession)
 from tcsfm_ros.core.tracker import Estimate, Tracker
 from tcsfm_ros.data.images import decode_image, mono16_to_mono8
-from tcsfm_ros.data.undistort import Undistorter
+from tcsfm_ros.data.undistort import camera_key, CameraCache, Undistorter  # noqa: F401
 
 __all__ = ['camera_key', 'depth_for_message', 'FAILED', 'Frame', 'FramePipeline',
            'NON_FINITE', 'Output', 'REJECTED', 'SKIPPED', 'TRACKED', 'twist']
@@ -48,15 +48,6 @@ __all__ = ['camera_key', 'depth_for_message', 'FAILED', 'Frame', 'FramePipeline'
 #: How many frames (pushed, not yet output) the pipeline keeps the camera and tag of: the
 #: centred window holds one back; frames skipped by ``input.stride`` are never output.
 PENDING_FRAMES = 4
-
-
-def camera_key(k, p, d, distortion_model: str, width: int, height: int, r=None) -> tuple:
-    """Return the cache key of a CameraInfo (K, P, D, R row-major, the model and the size)."""
-    def values(array):
-        return tuple(float(v) for v in np.asarray(array if array is not None else [])
-                     .reshape(-1))
-    return (values(k), values(p), values(d), str(distortion_model), int(width), int(height),
-            values(r))
 
 
 def twist(previous: Optional[np.ndarray], current: np.ndarray,
@@ -193,9 +184,7 @@ class FramePipeline:
         self.session = TrackingSession(tracker)
         self.depth_resolution = depth_resolution
         self.lost_quality = lost_quality
-        self.camera: Optional[Undistorter] = None
-        self._camera_key = None
-        self._refused: Tuple[Any, str] = (None, '')  # the last refused key and why
+        self._cameras = CameraCache()
         self._path: Deque[Tuple[int, np.ndarray]] = deque(maxlen=path_max_length)
         self._pending: 'OrderedDict[int, Frame]' = OrderedDict()
 
@@ -209,23 +198,17 @@ class FramePipeline:
         naming the problem (:class:`~tcsfm_ros.data.undistort.Undistorter`'s validation) and
         the last good camera stays; the same refused CameraInfo again is refused from a cache.
         """
-        key = camera_key(k, p, d, distortion_model, width, height, r)
-        if key == self._camera_key:
-            return False
-        if key == self._refused[0]:  # e.g. a broken driver repeating it at 30 Hz
-            raise ValueError(self._refused[1])
-        try:
-            camera = Undistorter(k, p, d, distortion_model, width, height, r)
-        except ValueError as error:
-            self._refused = (key, str(error))
-            raise
-        self.camera, self._camera_key = camera, key
-        return True
+        return self._cameras.use(k, p, d, distortion_model, width, height, r)
+
+    @property
+    def camera(self) -> Optional[Undistorter]:
+        """Return the camera in use (None before the first usable CameraInfo)."""
+        return self._cameras.camera
 
     def waiting_for_camera(self) -> str:
         """Return why there is no camera yet: none received, or the last was refused (why)."""
-        if self._refused[1]:
-            return f'no usable camera_info yet (the last was rejected: {self._refused[1]})'
+        if self._cameras.refused:
+            return f'no usable camera_info yet (the last was rejected: {self._cameras.refused})'
         return 'no camera_info received yet'
 
     @staticmethod

@@ -12,8 +12,8 @@ from tcsfm_ros.core.config import (Config, EgomotionConfig, InputConfig, ModelCo
                                    Parameterisation, ScaleConfig)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
+import tcsfm_ros.data.undistort as undistort_module
 from tcsfm_ros.data.undistort import Undistorter
-import tcsfm_ros.pipeline as pipeline_module
 from tcsfm_ros.pipeline import depth_for_message, FramePipeline, REJECTED, SKIPPED, TRACKED, twist
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
@@ -170,7 +170,7 @@ def test_an_unusable_camera_info_is_refused_and_the_last_good_camera_stays(seque
         assert pipeline.camera is good
     # The same refused CameraInfo again is refused from the cache (no new maps), same words.
     built = []
-    monkeypatch.setattr(pipeline_module, 'Undistorter',
+    monkeypatch.setattr(undistort_module, 'Undistorter',
                         lambda *args: built.append(args) or Undistorter(*args))
     with pytest.raises(ValueError) as again:
         pipeline.set_camera(k, p, absurd, 'plumb_bob', WIDTH, HEIGHT)

@@ -37,6 +37,26 @@ NON_FINITE = 'non_finite'    # output not finite: not published, tracking restar
 FAILED = 'failed'            # the tracker raised (out of memory, a bug): tracking restarted
 
 
+def restart_reason(last_ns: Optional[int], stamp_ns: int, max_gap_ns: Optional[int],
+                   last_intrinsics: Optional[Intrinsics], intrinsics: Intrinsics) -> str:
+    """Return why tracking restarts at a frame, or '' (the one rule; bag training uses it).
+
+    A stamp before ``last_ns`` (a bag loop), a jump forward over ``max_gap_ns`` (None: never),
+    or other intrinsics than ``last_intrinsics``; nothing before the first frame (``last_ns``
+    None).
+    """
+    if last_ns is None:
+        return ''
+    if stamp_ns < last_ns:
+        return f'stamp went back from {last_ns} to {stamp_ns} ns (bag loop?)'
+    if max_gap_ns is not None and stamp_ns - last_ns > max_gap_ns:
+        return (f'stamp jumped forward by {(stamp_ns - last_ns) * 1e-9:.3f} s (more than '
+                f'input.max_gap_s = {max_gap_ns * 1e-9:g} s)')
+    if last_intrinsics is not None and intrinsics != last_intrinsics:
+        return f'camera changed from {last_intrinsics} to {intrinsics}'
+    return ''
+
+
 @dataclass
 class Step:
     """What one frame gave.
@@ -93,17 +113,8 @@ class TrackingSession:
         self.restarts += 1
 
     def _restart_reason(self, stamp_ns: int, intrinsics: Intrinsics) -> str:
-        last = self.last_input_ns
-        if last is None:
-            return ''
-        if stamp_ns < last:
-            return f'stamp went back from {last} to {stamp_ns} ns (bag loop?)'
-        if self.max_gap_ns is not None and stamp_ns - last > self.max_gap_ns:
-            return (f'stamp jumped forward by {(stamp_ns - last) * 1e-9:.3f} s (more than '
-                    f'input.max_gap_s = {self.max_gap_ns * 1e-9:g} s)')
-        if self.last_intrinsics is not None and intrinsics != self.last_intrinsics:
-            return f'camera changed from {self.last_intrinsics} to {intrinsics}'
-        return ''
+        return restart_reason(self.last_input_ns, stamp_ns, self.max_gap_ns,
+                              self.last_intrinsics, intrinsics)
 
     def track(self, stamp_ns: int, image: np.ndarray, intrinsics: Intrinsics) -> Step:
         """Process one frame (see the module docstring); never raises on a bad frame.

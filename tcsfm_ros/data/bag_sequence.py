@@ -17,11 +17,12 @@ from typing import Callable, Dict, List, Optional, Tuple
 import numpy as np
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.session import restart_reason
 from tcsfm_ros.data.bags import BagError, BagReader, CameraFrame, FrameError
 from tcsfm_ros.data.frames import Frame, FrameSource, PathLike, to_rgb8
 from tcsfm_ros.data.images import mono16_to_mono8
 from tcsfm_ros.data.robotcar import interpolate_poses
-from tcsfm_ros.data.undistort import Undistorter
+from tcsfm_ros.data.undistort import CameraCache
 
 #: ``prepare(undistorted image, its intrinsics) -> (network image, network intrinsics,
 #: was_mono)``: the tracker's network input (:func:`tcsfm_ros.core.preprocess.network_input`).
@@ -194,9 +195,7 @@ class _SegmentBuilder:
     def __init__(self, found: BagSegments, stride: int, max_gap_s: float, prepare: Prepare):
         self.found, self.stride, self.prepare = found, stride, prepare
         self.max_gap_ns = int(max_gap_s * 1e9) if max_gap_s > 0 else None
-        self.camera: Optional[Undistorter] = None
-        self.camera_key = None
-        self.refused: Tuple[object, str] = (None, '')
+        self.cameras = CameraCache()
         self.last_stamp: Optional[int] = None
         self.last_intrinsics: Optional[Intrinsics] = None
         self.seen = 0
@@ -218,35 +217,18 @@ class _SegmentBuilder:
     def _set_camera(self, info) -> str:
         """Use the frame's CameraInfo as FramePipeline.set_camera does; return a reason or ''."""
         if info is not None:
-            from tcsfm_ros.pipeline import camera_key
-            key = camera_key(info.k, info.p, info.d, info.distortion_model, info.width,
-                             info.height, info.r)
-            if key != self.camera_key:
-                try:
-                    if key == self.refused[0]:
-                        raise ValueError(self.refused[1])
-                    camera = Undistorter(info.k, info.p, info.d, info.distortion_model,
-                                         info.width, info.height, info.r)
-                    self.camera, self.camera_key = camera, key
-                except ValueError as error:
-                    self.refused = (key, str(error))
-                    if self.camera is None:
-                        return f'camera_info rejected: {error}'
-        return '' if self.camera is not None else 'no camera_info at or before this frame'
+            try:
+                self.cameras.use(info.k, info.p, info.d, info.distortion_model, info.width,
+                                 info.height, info.r)
+            except ValueError as error:  # the last good camera stays, as in the node
+                if self.cameras.camera is None:
+                    return f'camera_info rejected: {error}'
+        return '' if self.cameras.camera is not None else 'no camera_info at or before this frame'
 
     def _restart_reason(self, stamp: int, intrinsics: Intrinsics) -> str:
-        """Return why the tracking session would restart at this frame (its rules), or ''."""
-        last = self.last_stamp
-        if last is None:
-            return ''
-        if stamp < last:
-            return f'stamp went back from {last} to {stamp} ns'
-        if self.max_gap_ns is not None and stamp - last > self.max_gap_ns:
-            return (f'stamp jumped forward by {(stamp - last) * 1e-9:.3f} s (more than '
-                    f'input.max_gap_s = {self.max_gap_ns * 1e-9:g} s)')
-        if self.last_intrinsics is not None and intrinsics != self.last_intrinsics:
-            return f'camera changed from {self.last_intrinsics} to {intrinsics}'
-        return ''
+        """Return why the tracking session would restart at this frame (its rule), or ''."""
+        return restart_reason(self.last_stamp, stamp, self.max_gap_ns, self.last_intrinsics,
+                              intrinsics)
 
     def add(self, item: CameraFrame) -> None:
         """Prepare one decoded frame as the node does; keep, skip or reject it."""
@@ -255,10 +237,10 @@ class _SegmentBuilder:
             return self.reject(item.index, reason)
         image = mono16_to_mono8(item.image) if item.encoding == 'mono16' else item.image
         try:
-            image = self.camera.undistort(image)
+            image = self.cameras.camera.undistort(image)
         except ValueError as error:
             return self.reject(item.index, f'image rejected: {error}')
-        stamp, intrinsics = int(item.stamp_ns), self.camera.intrinsics
+        stamp, intrinsics = int(item.stamp_ns), self.cameras.camera.intrinsics
         if stamp == self.last_stamp:
             return self.reject(item.index, f'repeated stamp {stamp} ns')
         restart = self._restart_reason(stamp, intrinsics)

@@ -180,3 +180,47 @@ class Undistorter:
         if self._maps is None:
             return image
         return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+
+
+def camera_key(k, p, d, distortion_model: str, width: int, height: int, r=None) -> tuple:
+    """Return the cache key of a CameraInfo (K, P, D, R row-major, the model and the size)."""
+    def values(array):
+        return tuple(float(v) for v in np.asarray(array if array is not None else [])
+                     .reshape(-1))
+    return (values(k), values(p), values(d), str(distortion_model), int(width), int(height),
+            values(r))
+
+
+class CameraCache:
+    """The camera model of a stream: the node's, replay's and bag training's one rule.
+
+    An unchanged CameraInfo keeps the cached :class:`Undistorter` (and its remap tables); an
+    unusable one raises ``ValueError`` and the last good camera stays; the same refused
+    CameraInfo again is refused from the cache (a broken driver repeats it at 30 Hz).
+    """
+
+    def __init__(self):
+        """Start with no camera."""
+        self.camera: Optional[Undistorter] = None
+        self._key = None
+        self._refused: Tuple[object, str] = (None, '')  # the last refused key and why
+
+    def use(self, k, p, d, distortion_model: str, width: int, height: int, r=None) -> bool:
+        """Use this CameraInfo's camera from now on; return whether it is new (see the class)."""
+        key = camera_key(k, p, d, distortion_model, width, height, r)
+        if key == self._key:
+            return False
+        if key == self._refused[0]:
+            raise ValueError(self._refused[1])
+        try:
+            camera = Undistorter(k, p, d, distortion_model, width, height, r)
+        except ValueError as error:
+            self._refused = (key, str(error))
+            raise
+        self.camera, self._key = camera, key
+        return True
+
+    @property
+    def refused(self) -> str:
+        """Return the reason the last refused CameraInfo was given ('' if none was refused)."""
+        return self._refused[1]

@@ -237,4 +237,4 @@ def test_a_stamp_going_back_or_a_camera_change_starts_a_segment(tmp_path):
     assert all(s.startswith('camera changed from') for s in found.splits)
     found = read_bag_segments(tmp_path / 'loop', _keep, max_gap_s=1.0)
     assert [len(s) for s in found.segments] == [7, 3] and not found.rejected
-    assert found.splits == [f'stamp went back from {loop[6]} to {loop[7]} ns']
+    assert found.splits == [f'stamp went back from {loop[6]} to {loop[7]} ns (bag loop?)']
