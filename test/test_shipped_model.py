@@ -40,7 +40,8 @@ def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
 
     models = Path(__file__).resolve().parent.parent / 'models'
     sums = dict(verify_sums(models))  # the default, and the second file of MODEL_CARD.md
-    assert sums == {SHIPPED_MODEL_NAME: True, 'tcsfm_real_finetune.pt': True}
+    assert sums == {SHIPPED_MODEL_NAME: True, 'tcsfm_real_finetune.pt': True,
+                    'tcsfm_synthetic_wide.pt': True}
     raw = torch.load(models / SHIPPED_MODEL_NAME, map_location='cpu', weights_only=True)
     assert {t.dtype for t in raw['depth_state_dict'].values() if t.is_floating_point()} == \
         {torch.float16}
@@ -63,4 +64,24 @@ def test_the_shipped_model_is_the_recorded_fp16_file_of_the_synthetic_recipe():
         recipe['loss']['supervised_pose_weight']
     assert checkpoint.metadata['heldout_config_hash'] == \
         '938664372da71567652b839e814e3b648e20ec6bc2ece946b728d36b66bedf97'
+    checkpoint.networks()  # loads strictly
+
+
+def test_the_wide_model_is_the_fp16_file_of_the_widened_world_recipe():
+    import yaml
+
+    from tcsfm_ros.core.checkpoint import load_checkpoint
+
+    models = Path(__file__).resolve().parent.parent / 'models'
+    checkpoint = load_checkpoint(models / 'tcsfm_synthetic_wide.pt')
+    recipe = yaml.safe_load((models.parent / 'config' / 'train_wide_finetune.yaml').read_text())
+    assert checkpoint.metadata['half'] and checkpoint.metadata['total_steps'] == \
+        recipe['train']['steps']
+    training = checkpoint.metadata['training']
+    assert training['train']['init_checkpoint'] == 'models/tcsfm_synthetic.pt'
+    for key in ('speed_factor', 'frame_rate_hz', 'camera_height_m', 'pitch_deg', 'roll_deg',
+                'hfov_deg', 'train_sequences'):
+        assert list(training['data'][key]) == recipe['data'][key]
+    model = checkpoint.config.model
+    assert (model.image_height, model.image_width, model.encoder_width) == (64, 192, 16)
     checkpoint.networks()  # loads strictly
