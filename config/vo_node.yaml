@@ -65,7 +65,7 @@
       intrinsics_scaling: model # model | pixel_centre | plain (the authors')
     inference:
       dtype: float32            # float32 | float64 (conformance, debugging; slower)
-      backend: torch            # torch | onnxruntime | openvino (extras '.[onnx]', '.[openvino]'; CPU float32)
+      backend: torch            # torch | onnxruntime | openvino | auto (fastest installed; extras '.[onnx]', '.[openvino]'; CPU float32)
       threads: 0                # intra-op threads of every backend; 0 = the cores this process may use
       inter_op_threads: 1       # inter-op pool (1: the forwards are one chain of operators)
     motion:                     # motion prior of a ground vehicle, in base_link (docs/eval/motion.md)

@@ -31,6 +31,9 @@ from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 
 #: The backends of ``inference.backend``.
 BACKENDS = ('torch', 'onnxruntime', 'openvino')
+#: ``auto``'s order: fastest first, as measured by ``tcsfm bench --sections backends`` on a
+#: 2-core CPU (benchmarks/backends.md: openvino 1.30x / 2.03x torch, onnxruntime 1.07x / 1.79x).
+AUTO_ORDER = ('openvino', 'onnxruntime')
 #: backend -> (module it imports, the extra of setup.py that installs it).
 EXTRAS = {'onnxruntime': ('onnxruntime', 'onnx'), 'openvino': ('openvino', 'openvino')}
 #: The ONNX opset of the exported networks.
@@ -241,6 +244,19 @@ def runner_settings(runner, dtype=torch.float32) -> Dict[str, object]:
             'precision': str(dtype).replace('torch.', '')}
 
 
+def resolve_backend(backend: str, device, dtype) -> str:
+    """Return the backend ``inference.backend`` names; ``auto`` becomes a concrete one.
+
+    ``auto``: the first installed of :data:`AUTO_ORDER` on a CPU in float32, else torch.
+    """
+    if backend != 'auto':
+        return backend
+    if torch.device(device).type != 'cpu' or dtype != torch.float32:
+        return 'torch'
+    installed = available_backends()
+    return next((b for b in AUTO_ORDER if b in installed), 'torch')
+
+
 def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
                      egomotion_network: nn.Module, device, dtype):
     """Return ``(depth forward, egomotion forward, what runs what)`` of a tracker.
@@ -261,7 +277,7 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
     holds for ``tcsfm replay``, ``eval`` and ``bench`` as for the node. Raises
     :class:`BackendError` naming the setting at fault.
     """
-    backend = inference.backend
+    backend = resolve_backend(inference.backend, device, dtype)
     if backend != 'torch':
         if torch.device(device).type != 'cpu':
             raise BackendError(f'inference.backend: {backend} runs on the CPU; the tracker '

@@ -18,8 +18,8 @@ from typing import Any, Dict, Mapping
 
 # The agreed import paths: ``from tcsfm_ros.core.config import ConfigError, parse_overrides``.
 from tcsfm_ros.core.config_model import (enum_field as _enum_field,  # noqa: F401
-                                         ModelConfig, Parameterisation, require as _require,
-                                         WarpConventionName)
+                                         InferenceConfig, ModelConfig, Parameterisation,
+                                         require as _require, WarpConventionName)
 from tcsfm_ros.core.motion import MotionConfig, MotionModel  # noqa: F401
 from tcsfm_ros.core.overrides import (apply_overrides, ConfigError,  # noqa: F401
                                       parse_overrides, read_yaml)
@@ -362,37 +362,6 @@ class PFTConfig:
     def averaged_epochs(self) -> int:
         """Return how many last epochs are averaged: ``average_last``, or min(5, epochs) if 0."""
         return self.average_last or min(PFT_AVERAGE_LAST, self.epochs)
-
-
-@dataclass(frozen=True)
-class InferenceConfig:
-    """How the tracker runs its networks.
-
-    Attributes:
-        dtype: ``float32`` (default) or ``float64`` (conformance checks and debugging:
-            networks, images and geometry in double precision, several times slower).
-        backend: ``torch``, ``onnxruntime`` or ``openvino`` runs the network forwards
-            (:mod:`tcsfm_ros.core.backends`; extras, CPU float32; PFT's depth stays in torch).
-        threads, inter_op_threads: intra-op and inter-op pools of every backend, set once at
-            start-up (:mod:`tcsfm_ros.core.threads`); threads 0 = the cores the process may use.
-
-    """
-
-    dtype: str = 'float32'
-    backend: str = 'torch'
-    threads: int = 0
-    inter_op_threads: int = 1
-
-    def __post_init__(self):
-        """Validate every field."""
-        _require(self.dtype in ('float32', 'float64'), 'inference', 'dtype',
-                 "must be 'float32' or 'float64'", self.dtype)
-        _require(self.backend in ('torch', 'onnxruntime', 'openvino'), 'inference', 'backend',
-                 "must be 'torch', 'onnxruntime' or 'openvino'", self.backend)
-        for name in ('threads', 'inter_op_threads'):
-            value = getattr(self, name)
-            _require(isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1024,
-                     'inference', name, 'must be an integer in 0..1024 (0 = automatic)', value)
 
 
 @dataclass(frozen=True)

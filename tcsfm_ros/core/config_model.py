@@ -1,4 +1,4 @@
-"""Validation helpers of the config sections, and the model section with its two enums.
+"""Validation helpers of the config sections; the model (with its enums) and inference sections.
 
 :mod:`tcsfm_ros.core.config` re-exports everything here; import from there.
 """
@@ -107,3 +107,36 @@ class ModelConfig:
                    translation_scale=0.01, rotation_scale=0.01,
                    parameterisation=Parameterisation.EULER_ADDITIVE,
                    warp_convention=WarpConventionName.AUTHORS)
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """How the tracker runs its networks.
+
+    Attributes:
+        dtype: ``float32`` (default) or ``float64`` (conformance checks and debugging:
+            networks, images and geometry in double precision, several times slower).
+        backend: ``torch``, ``onnxruntime`` or ``openvino`` runs the network forwards
+            (:mod:`tcsfm_ros.core.backends`; extras, CPU float32; PFT's depth stays in torch);
+            ``auto``: the fastest installed one measured (openvino, onnxruntime), torch
+            where they cannot run (GPU, float64, not installed).
+        threads, inter_op_threads: intra-op and inter-op pools of every backend, set once at
+            start-up (:mod:`tcsfm_ros.core.threads`); threads 0 = the cores the process may use.
+
+    """
+
+    dtype: str = 'float32'
+    backend: str = 'torch'
+    threads: int = 0
+    inter_op_threads: int = 1
+
+    def __post_init__(self):
+        """Validate every field."""
+        require(self.dtype in ('float32', 'float64'), 'inference', 'dtype',
+                "must be 'float32' or 'float64'", self.dtype)
+        require(self.backend in ('torch', 'onnxruntime', 'openvino', 'auto'), 'inference',
+                'backend', "must be 'torch', 'onnxruntime', 'openvino' or 'auto'", self.backend)
+        for name in ('threads', 'inter_op_threads'):
+            value = getattr(self, name)
+            require(isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1024,
+                    'inference', name, 'must be an integer in 0..1024 (0 = automatic)', value)

@@ -156,6 +156,20 @@ def test_missing_extra_is_one_clear_error(monkeypatch):
         require_backend('tensorrt')
 
 
+def test_auto_is_the_fastest_installed_backend_where_one_can_run(monkeypatch):
+    from tcsfm_ros.core import backends
+    monkeypatch.setattr(backends, 'available_backends',
+                        lambda: ['torch', 'onnxruntime', 'openvino'])
+    assert backends.resolve_backend('auto', 'cpu', torch.float32) == 'openvino'
+    assert backends.resolve_backend('auto', 'cpu', torch.float64) == 'torch'
+    assert backends.resolve_backend('auto', 'cuda', torch.float32) == 'torch'
+    assert backends.resolve_backend('onnxruntime', 'cpu', torch.float32) == 'onnxruntime'
+    monkeypatch.setattr(backends, 'available_backends', lambda: ['torch', 'onnxruntime'])
+    assert backends.resolve_backend('auto', 'cpu', torch.float32) == 'onnxruntime'
+    monkeypatch.setattr(backends, 'available_backends', lambda: ['torch'])
+    assert backends.resolve_backend('auto', 'cpu', torch.float32) == 'torch'
+
+
 def test_torch_backend_is_the_network_and_threads_read_back():
     net = DepthNetwork(8).eval()
     assert network_runner(net, 'torch', torch.zeros(1, 3, 32, 32), 'depth', ONE_THREAD) is net
