@@ -184,7 +184,7 @@ class FramePipeline:
         self.session = TrackingSession(tracker)
         self.depth_resolution = depth_resolution
         self.lost_quality = lost_quality
-        self._cameras = CameraCache()
+        self.cameras = CameraCache()  # the camera model in use (callback thread)
         self._path: Deque[Tuple[int, np.ndarray]] = deque(maxlen=path_max_length)
         self._pending: 'OrderedDict[int, Frame]' = OrderedDict()
 
@@ -198,17 +198,17 @@ class FramePipeline:
         naming the problem (:class:`~tcsfm_ros.data.undistort.Undistorter`'s validation) and
         the last good camera stays; the same refused CameraInfo again is refused from a cache.
         """
-        return self._cameras.use(k, p, d, distortion_model, width, height, r)
+        return self.cameras.use(k, p, d, distortion_model, width, height, r)
 
     @property
     def camera(self) -> Optional[Undistorter]:
         """Return the camera in use (None before the first usable CameraInfo)."""
-        return self._cameras.camera
+        return self.cameras.camera
 
     def waiting_for_camera(self) -> str:
         """Return why there is no camera yet: none received, or the last was refused (why)."""
-        if self._cameras.refused:
-            return f'no usable camera_info yet (the last was rejected: {self._cameras.refused})'
+        if self.cameras.refused:
+            return f'no usable camera_info yet (the last was rejected: {self.cameras.refused})'
         return 'no camera_info received yet'
 
     @staticmethod

@@ -221,6 +221,11 @@ class CameraCache:
         return True
 
     @property
+    def key(self) -> Optional[tuple]:
+        """Return the :func:`camera_key` of the camera in use (None before the first)."""
+        return self._key
+
+    @property
     def refused(self) -> str:
         """Return the reason the last refused CameraInfo was given ('' if none was refused)."""
         return self._refused[1]

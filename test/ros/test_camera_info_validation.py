@@ -143,7 +143,7 @@ class Harness:
         self.info_pub.publish(msg)
         if accepted:
             key = (tuple(msg.k), tuple(msg.p), tuple(msg.d))
-            _until(lambda: (self.node.pipeline._camera_key or ())[:3] == key, 10,
+            _until(lambda: (self.node.pipeline.cameras.key or ())[:3] == key, 10,
                    'the camera model')
         else:
             _until(lambda: self.node._counters.rejected > rejected, 10, 'the rejection')
