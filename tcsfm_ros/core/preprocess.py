@@ -103,7 +103,7 @@ def network_input(image: np.ndarray, intrinsics: Intrinsics, config: Config) -> 
     was_mono = image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)
     if was_mono:
         image = image.reshape(image.shape[0], image.shape[1])
-    if (image.ndim != 3 and not was_mono) or (image.ndim == 3 and image.shape[2] != 3) \
+    if (not was_mono and (image.ndim != 3 or image.shape[2] != 3)) \
             or image.shape[0] < 2 or image.shape[1] < 2:
         raise PreprocessError(f'image must be HxW or HxWx3 with H, W >= 2, got {image.shape}')
     height, width = image.shape[:2]

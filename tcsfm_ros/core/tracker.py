@@ -225,7 +225,6 @@ class Tracker:
 
     def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
-        ground = None
         if cfg.mode is ScaleMode.CAMERA_HEIGHT or self._observer is not None:
             # An observer sees the ground estimate in every mode (computed for it alone).
             ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,

@@ -168,20 +168,22 @@ PFT_EPOCH_CONTENT = (
 
 
 def preprocess_fn(model, device):
-    """Return a callable: the tracker's pre-processing of one uint8 KITTI-size RGB frame."""
+    """Return a callable: the tracker's pre-processing of one uint8 KITTI-size RGB frame.
+
+    :func:`tcsfm_ros.core.preprocess.network_input` and ``to_tensor``, what
+    :class:`~tcsfm_ros.core.tracker.Tracker` runs on every frame (no networks are needed).
+    """
     import numpy as np
 
     from tcsfm_ros.core.config import Config
     from tcsfm_ros.core.geometry.camera import Intrinsics
-    from tcsfm_ros.core.tracker import Tracker
-    from tcsfm_ros.core.checkpoint import build_networks
-    tracker = Tracker(Config(model=model), build_networks(model), device)
+    from tcsfm_ros.core.preprocess import network_input, to_tensor
+    config = Config(model=model)
     image = np.random.default_rng(0).integers(0, 256, KITTI_SIZE + (3,), dtype=np.uint8)
     camera = Intrinsics(*KITTI_INTRINSICS, KITTI_SIZE[1], KITTI_SIZE[0])
 
     def run():
-        tensor, _, _ = tracker._preprocess(image, camera)
-        return tensor
+        return to_tensor(network_input(image, camera, config).image, device)
     return run
 
 
