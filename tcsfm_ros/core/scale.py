@@ -100,13 +100,13 @@ def estimate_camera_height(depth: torch.Tensor, k: torch.Tensor, up: torch.Tenso
     points = backproject(depth, k).reshape(batch, 3, height, width)
     if normals not in ('central', 'dnet'):
         raise ValueError(f"normals must be 'central' or 'dnet', got {normals!r}")
-    normals = dnet_surface_normals(points) if normals == 'dnet' else surface_normals(points)
-    cos_angle = (normals * up).sum(dim=1, keepdim=True)
+    normal = dnet_surface_normals(points) if normals == 'dnet' else surface_normals(points)
+    cos_angle = (normal * up).sum(dim=1, keepdim=True)
     # Orient each normal towards ``up`` (the cross product's sign depends on the pixel order).
     aligned = cos_angle.abs() > math.cos(math.radians(max_angle_deg))
     below = (points * up).sum(dim=1, keepdim=True) < 0
     ground = aligned & below & (depth > 0)
-    distance = (points * normals).sum(dim=1, keepdim=True).abs()
+    distance = (points * normal).sum(dim=1, keepdim=True).abs()
     heights, valid, counts = [], [], []
     for b in range(batch):
         values = distance[b][ground[b]]
