@@ -26,6 +26,7 @@
       period_s: 1.0
       stall_s: 10.0             # a frame in hand longer than this is reported as a stall
     lost_quality: 0.3           # photometric residual above which tracking counts as lost
+    executor: auto              # auto (events where rclpy has it) | events | single_threaded
     egomotion:
       iterations: 4             # feedback-coupled passes
       average_forward_inverse: true
@@ -65,7 +66,7 @@
       intrinsics_scaling: model # model | pixel_centre | plain (the authors')
     inference:
       dtype: float32            # float32 | float64 (conformance, debugging; slower)
-      backend: torch            # torch | onnxruntime | openvino | auto (fastest installed; extras '.[onnx]', '.[openvino]'; CPU float32)
+      backend: auto             # auto (fastest installed: openvino, onnxruntime, else torch) | torch | onnxruntime | openvino
       threads: 0                # intra-op threads of every backend; 0 = the cores this process may use
       inter_op_threads: 1       # inter-op pool (1: the forwards are one chain of operators)
     motion:                     # motion prior of a ground vehicle, in base_link (docs/eval/motion.md)

@@ -59,9 +59,11 @@ def twist(previous: Optional[np.ndarray], current: np.ndarray,
     """
     if previous is None or dt_s <= 0:
         return np.zeros(3), np.zeros(3)
-    delta = np.linalg.inv(previous) @ current
-    rotation_vector, _ = cv2.Rodrigues(delta[:3, :3])
-    return delta[:3, 3] / dt_s, rotation_vector.reshape(-1) / dt_s
+    # inv(previous) @ current of rigid transforms, without a general 4x4 inverse
+    previous_R_world = previous[:3, :3].T
+    rotation_vector, _ = cv2.Rodrigues(previous_R_world @ current[:3, :3])
+    translation = previous_R_world @ (current[:3, 3] - previous[:3, 3])
+    return translation / dt_s, rotation_vector.reshape(-1) / dt_s
 
 
 def depth_for_message(depth_m: np.ndarray, max_range_m: float) -> np.ndarray:

@@ -5,6 +5,13 @@ it here and pass it to the tools explicitly (``tcsfm bench --data DIR``, ``tcsfm
 DIR``). It is ``$TCSFM_SHARED_DIR`` when that is set, else ``shared/`` next to the repository
 (``../shared`` from a checkout). Tests take it from the :func:`shared_data_dir` fixture, or
 from :func:`shared_dir` (``test/core/reference.py`` re-exports it for module-level paths).
+
+``inference.backend: auto`` (the default) resolves to torch in this process's tests, as on a
+machine without the backend extras, unless a test is marked ``auto_backend``: an openvino
+export and compile per tracker would cost every tracker test start-up time, and the
+network-level goldens are torch's. The backends' own numerics, and ``auto`` choosing openvino,
+are tested in ``test/core/test_backends.py`` (marked); the ``tcsfm`` and ``vo_node`` processes
+the tests start run the real default.
 """
 
 import os
@@ -48,3 +55,11 @@ def shared_dir() -> Path:
 def shared_data_dir() -> Path:
     """Return the shared data folder (``reference/``, ``data/``): :func:`shared_dir`."""
     return shared_dir()
+
+
+@pytest.fixture(autouse=True)
+def _auto_backend_is_torch_here(request, monkeypatch):
+    """Make ``inference.backend: auto`` torch unless the test is marked ``auto_backend``."""
+    if request.node.get_closest_marker('auto_backend') is None:
+        from tcsfm_ros.core import backends
+        monkeypatch.setattr(backends, 'AUTO_ORDER', ())

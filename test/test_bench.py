@@ -227,8 +227,8 @@ def test_node_figures_known_answers():
     sustained = [10_000_000_000 + k * 100_000_000 for k in range(4)]
     raw = {'model': {}, 'bare_tracker_ms': [1.0, 2.0, 3.0],
            'modes': {'all': {
-               # 5 ms end to end, of which the tracker 2 ms; the first two are warm-up.
-               'recorded': {'latency': [[s, s + 5_000_000] for s in stamps],
+               # 5 ms end to end: 1 ms the camera's, 2 ms the tracker's; two warm-up frames.
+               'recorded': {'latency': [[s, s + 5_000_000, s + 1_000_000] for s in stamps],
                             'sustained': [[s, s + 1_000_000] for s in sustained[:3]]
                             + [[sustained[3], None]],
                             'published_s': 0.4},
@@ -239,8 +239,9 @@ def test_node_figures_known_answers():
     assert figures['latency_frames'] == 3
     assert figures['end_to_end']['median_ms'] == pytest.approx(5.0)
     assert figures['tracker_in_node']['median_ms'] == pytest.approx(2.0)
-    assert figures['overhead']['median_ms'] == pytest.approx(3.0)
-    assert figures['overhead_fraction_of_tracker'] == pytest.approx(1.5)
+    assert figures['camera_publish']['median_ms'] == pytest.approx(1.0)
+    assert figures['overhead']['median_ms'] == pytest.approx(2.0)
+    assert figures['overhead_fraction_of_tracker'] == pytest.approx(1.0)
     assert figures['sustained'] == {'published': 4, 'input_rate_hz': 10.0,
                                     'published_rate_hz': pytest.approx(10.0),
                                     'odometry_out': 3, 'dropped_or_lost': 1,

@@ -116,17 +116,18 @@ class InferenceConfig:
     Attributes:
         dtype: ``float32`` (default) or ``float64`` (conformance checks and debugging:
             networks, images and geometry in double precision, several times slower).
-        backend: ``torch``, ``onnxruntime`` or ``openvino`` runs the network forwards
-            (:mod:`tcsfm_ros.core.backends`; extras, CPU float32; PFT's depth stays in torch);
-            ``auto``: the fastest installed one measured (openvino, onnxruntime), torch
-            where they cannot run (GPU, float64, not installed).
+        backend: ``auto`` (default): the fastest installed backend as measured (openvino,
+            then onnxruntime; both pass the numerics tests against torch), torch where they
+            cannot run (GPU, float64) or are not installed; or name one: ``torch``,
+            ``onnxruntime``, ``openvino`` (:mod:`tcsfm_ros.core.backends`; extras, CPU
+            float32; PFT's depth stays in torch).
         threads, inter_op_threads: intra-op and inter-op pools of every backend, set once at
             start-up (:mod:`tcsfm_ros.core.threads`); threads 0 = the cores the process may use.
 
     """
 
     dtype: str = 'float32'
-    backend: str = 'torch'
+    backend: str = 'auto'
     threads: int = 0
     inter_op_threads: int = 1
 

@@ -185,8 +185,9 @@ class Undistorter:
 def camera_key(k, p, d, distortion_model: str, width: int, height: int, r=None) -> tuple:
     """Return the cache key of a CameraInfo (K, P, D, R row-major, the model and the size)."""
     def values(array):
-        return tuple(float(v) for v in np.asarray(array if array is not None else [])
-                     .reshape(-1))
+        # tolist(): Python floats in one call (a CameraInfo comes with every image)
+        return tuple(np.asarray(array if array is not None else [], dtype=np.float64)
+                     .reshape(-1).tolist())
     return (values(k), values(p), values(d), str(distortion_model), int(width), int(height),
             values(r))
 

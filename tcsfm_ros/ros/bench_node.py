@@ -16,6 +16,7 @@ from pathlib import Path
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 from tcsfm_ros.evaluation.bench.node import node_camera
@@ -44,8 +45,10 @@ def _messages(image, stamp: int, camera):
 def harness(spec_path) -> int:
     """Camera + recorder process: publish frames to vo_node, time the Odometry that comes back.
 
-    Image stamps are the wall clock at publication (``time.time_ns``, shared by the processes
-    of one machine), so ``receipt - stamp`` is the end-to-end latency of each frame.
+    Image stamps are the wall clock when the camera starts building the messages
+    (``time.time_ns``, shared by the processes of one machine), so ``receipt - stamp`` is the
+    latency from capture; each latency frame also records when the image was handed to DDS
+    (after its CameraInfo), where the node's part begins.
     """
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -61,17 +64,24 @@ def harness(spec_path) -> int:
     image_pub = node.create_publisher(Image, 'image', reliable)
     info_pub = node.create_publisher(CameraInfo, 'camera_info', reliable)
     received = {}
-    odometry = node.create_subscription(Odometry, 'odom', lambda msg: received.setdefault(
-        msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, time.time_ns()),
-        reliable)
+    arrived = threading.Event()  # waited on, not polled: a polling loop takes CPU and GIL
+
+    def on_odometry(msg):
+        received.setdefault(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                            time.time_ns())
+        arrived.set()
+    odometry = node.create_subscription(Odometry, 'odom', on_odometry, reliable)
     spinner = Spinner(context, [node]).start()
     height, width, camera = node_camera(spec)
     frames = texture_frames(spec['latency_frames'] + spec['sustained_frames'], (height, width))
+
+    handed = {}  # stamp -> when the image went to DDS (after its CameraInfo)
 
     def publish(image):
         stamp = time.time_ns()
         image_msg, info_msg = _messages(image, stamp, camera)
         info_pub.publish(info_msg)
+        handed[stamp] = time.time_ns()
         image_pub.publish(image_msg)
         return stamp
 
@@ -82,18 +92,18 @@ def harness(spec_path) -> int:
     time.sleep(0.5)
     latency_stamps = []
     for image in frames[:spec['latency_frames']]:  # one frame in flight at a time
+        arrived.clear()
         stamp = publish(image)
         latency_stamps.append(stamp)
         deadline = time.monotonic() + spec['timeout_s']
-        while stamp not in received and time.monotonic() < deadline:
-            time.sleep(0.0005)
+        while stamp not in received and arrived.wait(max(0.0, deadline - time.monotonic())):
+            arrived.clear()
         time.sleep(0.05)  # let the node finish publishing depth and path before the next one
     period = 1.0 / spec['rate_hz']
     sustained_stamps = []
     start = time.monotonic()
     for index, image in enumerate(frames[spec['latency_frames']:]):
-        while time.monotonic() < start + index * period:
-            time.sleep(0.0005)
+        time.sleep(max(0.0, start + index * period - time.monotonic()))
         sustained_stamps.append(publish(image))
     published_s = time.monotonic() - start
     deadline = time.monotonic() + spec['drain_s']
@@ -101,7 +111,7 @@ def harness(spec_path) -> int:
         time.sleep(0.01)
     time.sleep(0.3)
     Path(spec['out']).write_text(json.dumps({
-        'latency': [[s, received.get(s)] for s in latency_stamps],
+        'latency': [[s, received.get(s), handed[s]] for s in latency_stamps],
         'sustained': [[s, received.get(s)] for s in sustained_stamps],
         'published_s': published_s, 'received': len(received)}))
     spinner.stop()
@@ -163,7 +173,8 @@ def _run_mode(spec, model, mode: str):
     vo = VoNode(networks=build_networks(model), model_config=Config(model=model),
                 context=context, namespace=namespace,
                 parameter_overrides=[Parameter('queue.mode', value=mode),
-                                     Parameter('device', value='cpu')])
+                                     Parameter('device', value='cpu'),
+                                     Parameter('executor', value=spec.get('executor', 'auto'))])
     tracked = {}
     track = vo.tracker.track
 
@@ -174,7 +185,7 @@ def _run_mode(spec, model, mode: str):
         finally:
             tracked[stamp_ns] = 1e3 * (time.perf_counter() - start)
     vo.tracker.track = timed_track  # instrumentation only: times the node's own tracker
-    spinner = Spinner(context, [vo]).start()  # the executor vo_node's main uses
+    spinner = Spinner(context, [vo], executor=vo.executor_kind).start()  # as vo_node's main
     try:
         recorded = _run_harness(spec, namespace)
         counters = vo._counters
@@ -186,7 +197,7 @@ def _run_mode(spec, model, mode: str):
         vo.destroy_node()
         rclpy.shutdown(context=context)
     return {'recorded': recorded, 'tracked': sorted(tracked.items()),
-            'node_counters': node_counts}
+            'node_counters': node_counts, 'executor': vo.executor_kind}
 
 
 def driver(spec_path) -> int:
@@ -201,8 +212,10 @@ def driver(spec_path) -> int:
     spec = json.loads(Path(spec_path).read_text())
     torch.set_num_threads(spec['threads'])
     model = ModelConfig(**spec['model'])
+    modes = {mode: _run_mode(spec, model, mode) for mode in ('latest', 'all')}
     results = {'model': spec['model'], 'bare_tracker_ms': _bare_tracker_ms(spec, model),
-               'modes': {mode: _run_mode(spec, model, mode) for mode in ('latest', 'all')}}
+               'executor': modes['all'].pop('executor'), 'modes': modes}
+    modes['latest'].pop('executor')
     Path(spec['out']).write_text(json.dumps(results))
     return 0
 

@@ -40,8 +40,9 @@ def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,
     msg.header = header
     msg.child_frame_id = child_frame
     msg.pose.pose = pose_message(odom_T_base)
-    msg.pose.covariance = [float(v) for v in covariance]
-    msg.twist.covariance = [float(v) for v in covariance]
+    covariance = np.asarray(covariance, dtype=np.float64).reshape(36)
+    msg.pose.covariance = covariance
+    msg.twist.covariance = covariance.copy()
     twist = msg.twist.twist
     twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
     twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)

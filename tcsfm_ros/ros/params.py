@@ -43,6 +43,7 @@ class NodeParameters:
     diagnostics_period_s: float = 1.0
     diagnostics_stall_s: float = 10.0  # a frame in hand longer than this: 'worker stalled'
     lost_quality: float = LOST_QUALITY  # a residual above this counts as lost
+    executor: str = 'auto'          # auto (events where rclpy has it) | events | single_threaded
 
     def validate(self):
         """Raise :class:`ConfigError` naming the first invalid parameter."""
@@ -60,6 +61,8 @@ class NodeParameters:
             ('diagnostics.period_s', self.diagnostics_period_s > 0, '> 0'),
             ('diagnostics.stall_s', self.diagnostics_stall_s > 0, '> 0'),
             ('lost_quality', self.lost_quality > 0, '> 0'),
+            ('executor', self.executor in ('auto', 'events', 'single_threaded'),
+             "'auto', 'events' or 'single_threaded'"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -75,7 +78,7 @@ NODE_PARAMETER_NAMES = {
     'path.max_length': 'path_max_length', 'depth.resolution': 'depth_resolution',
     'points.publish': 'publish_points', 'points.decimation': 'points_decimation',
     'diagnostics.period_s': 'diagnostics_period_s', 'diagnostics.stall_s': 'diagnostics_stall_s',
-    'lost_quality': 'lost_quality',
+    'lost_quality': 'lost_quality', 'executor': 'executor',
 }
 
 

@@ -11,6 +11,13 @@ shutting the executor down, so no callback is in flight by then.
 :func:`run_until_signal` is a node process's main loop (``vo_node``): the same executor in the
 main thread, signals, and a shutdown that never hangs on a frame in hand. :class:`FrameWorker`
 is the node's tracker thread and its queue.
+
+Which executor (:func:`make_executor`): rclpy's ``EventsExecutor`` (``rclpy.experimental``,
+ROS 2 Kilted and newer) where this rclpy has it, else ``SingleThreadedExecutor``. Both run every
+callback in the one spinning thread; the events executor waits and dispatches in C++, where the
+single-threaded one rebuilds its wait set in Python on every turn while holding the GIL. That
+Python time is what a frame waits for between the image callback and the tracker thread
+(0.37 ms of the node's 2-3 ms per frame, ``benchmarks/node.md``).
 """
 
 from collections import deque
@@ -26,6 +33,36 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+try:  # ROS 2 Kilted and newer; a robot's older rclpy has only the Python executors
+    from rclpy.experimental import EventsExecutor
+except ImportError:  # pragma: no cover - depends on the installation
+    EventsExecutor = None
+
+#: Values of vo_node's ``executor`` parameter (and of :func:`make_executor`'s ``kind``).
+EXECUTOR_KINDS = ('auto', 'events', 'single_threaded')
+
+
+def resolve_executor(kind: str) -> str:
+    """Return the executor ``kind`` names: ``auto`` is ``events`` where rclpy has it.
+
+    Raises ``ValueError`` for an unknown kind, or ``events`` on an rclpy without it.
+    """
+    if kind not in EXECUTOR_KINDS:
+        raise ValueError(f'must be one of {", ".join(EXECUTOR_KINDS)}, got {kind!r}')
+    if kind == 'auto':
+        return 'events' if EventsExecutor is not None else 'single_threaded'
+    if kind == 'events' and EventsExecutor is None:
+        raise ValueError('events needs rclpy.experimental.EventsExecutor (ROS 2 Kilted or '
+                         'newer); this rclpy has none: use single_threaded')
+    return kind
+
+
+def make_executor(context=None, kind: str = 'auto'):
+    """Return a new executor of ``kind`` (:func:`resolve_executor`) on ``context``."""
+    if resolve_executor(kind) == 'events':
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
 
 class Spinner:
     """Spin ``nodes`` in one daemon thread from :meth:`start` until :meth:`stop`.
@@ -35,12 +72,13 @@ class Spinner:
         nodes: nodes whose callbacks this thread runs.
         period_s: how long one wait for work lasts, so :meth:`stop` takes at most about this
             long plus the callback running at that moment.
+        executor: the executor's kind (:data:`EXECUTOR_KINDS`; ``auto``: vo_node's default).
 
     """
 
-    def __init__(self, context, nodes=(), period_s: float = 0.05):
+    def __init__(self, context, nodes=(), period_s: float = 0.05, executor: str = 'auto'):
         self.context = context
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = make_executor(context, executor)
         self.period_s = period_s
         for node in nodes:
             self.executor.add_node(node)
@@ -117,7 +155,7 @@ def _spin(node, stop: threading.Event) -> bool:
     # group: one thread runs them as fast as two would. Running them in this thread also
     # means none is in flight at executor.shutdown(), which in this rclpy does not wait for
     # them (a callback finishing later fails on the destroyed guard condition and is printed).
-    executor = SingleThreadedExecutor()
+    executor = make_executor(None, getattr(node, 'executor_kind', 'auto'))
     executor.add_node(node)
     finished = True
     try:

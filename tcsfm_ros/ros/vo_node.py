@@ -38,7 +38,7 @@ from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_va
                                        PROBLEM_LOG_PERIOD_S, ProblemLog)
 from tcsfm_ros.ros.params import (build_config, build_node_parameters, default_parameters,
                                   load_model, NODE_PARAMETER_NAMES, undeclared_warnings)
-from tcsfm_ros.ros.spinning import FrameWorker, run_until_signal
+from tcsfm_ros.ros.spinning import FrameWorker, resolve_executor, run_until_signal
 
 try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
     from tf2_ros import TransformBroadcaster
@@ -82,6 +82,10 @@ class VoNode(Node):
             self.device = select_device(self.params.device)
         except ValueError as error:
             raise StartupError(f'device: {error}') from None
+        try:  # the kind vo_node's main spins it with (spinning.make_executor)
+            self.executor_kind = resolve_executor(self.params.executor)
+        except ValueError as error:
+            raise StartupError(f'executor: {error}') from None
         inference = self.config.inference  # the pools once, before the first forward
         self._threads = apply_torch_threads(ThreadSettings.resolve(inference.threads,
                                                                    inference.inter_op_threads))
@@ -106,7 +110,8 @@ class VoNode(Node):
         self.get_logger().info(f'inference: {describe_forwards(self.tracker.forwards)}; '
                                f'torch pools {self._threads["intra_op"]} intra-op, '
                                f'{self._threads["inter_op"]} inter-op, OMP_WAIT_POLICY '
-                               f'{self._threads["omp_wait_policy"]}')
+                               f'{self._threads["omp_wait_policy"]}; executor '
+                               f'{self.executor_kind}')
         self.get_logger().info(f'tracking on {self.device} '
                                f'({self.config.egomotion.iterations} egomotion passes, '
                                f'pft {self.config.pft.mode.value}, scale '
@@ -293,7 +298,8 @@ class VoNode(Node):
                   'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
                   'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem,
                   'inference': describe_forwards(self.tracker.forwards),
-                  'omp_wait_policy': self._threads['omp_wait_policy']}
+                  'omp_wait_policy': self._threads['omp_wait_policy'],
+                  'executor': self.executor_kind}
         # The full name: two nodes (two cameras, two namespaces) must not look like one.
         self._diag_pub.publish(conversions.diagnostic_array(
             self.get_clock().now().to_msg(), f'{self.get_fully_qualified_name()}: visual '

@@ -156,6 +156,7 @@ def test_missing_extra_is_one_clear_error(monkeypatch):
         require_backend('tensorrt')
 
 
+@pytest.mark.auto_backend
 def test_auto_is_the_fastest_installed_backend_where_one_can_run(monkeypatch):
     from tcsfm_ros.core import backends
     monkeypatch.setattr(backends, 'available_backends',
@@ -247,6 +248,25 @@ def test_tracker_estimate_same_as_torch(backend):
         motion[:3, 3] /= reference.scale  # network units, as the pose vector
         assert abs(motion).max() <= 1e-5, f'pose {abs(motion).max():.3g}'
     assert abs(estimates['torch'][-1].previous_T_camera[:3, 3]).max() > 0.1  # it moved
+
+
+@pytest.mark.auto_backend
+@pytest.mark.skipif(importlib.util.find_spec('openvino') is None
+                    or importlib.util.find_spec('onnx') is None,
+                    reason="the optional extra 'openvino' is not installed")
+def test_the_default_config_runs_openvino_where_it_is_installed():
+    """``inference.backend`` defaults to ``auto``: the shipped model's run config -> openvino."""
+    from tcsfm_ros.core.config import Config
+    from tcsfm_ros.core.tracker import Tracker
+    checkpoint = load_checkpoint(SHIPPED)
+    assert Config().inference.backend == 'auto' == checkpoint.run_config.inference.backend
+    tracker = Tracker(checkpoint.run_config, checkpoint.networks())
+    assert tracker.forwards['depth']['backend'] == 'openvino' == \
+        tracker.forwards['egomotion']['backend']
+    authors = Config.authors_kitti()
+    assert authors.inference.backend == 'auto'
+    float64 = authors.with_overrides({'inference.dtype': 'float64'})  # torch: openvino is f32
+    assert Tracker(float64, checkpoint.networks()).forwards['depth']['backend'] == 'torch'
 
 
 @pytest.mark.parametrize('backend', RUNTIMES)

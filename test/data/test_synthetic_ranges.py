@@ -1,7 +1,7 @@
 """The widened synthetic world (issue 24): per-sequence speed, frame rate, mounting and lens."""
 
-import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,30 +21,40 @@ WIDE = {'speed_factor': (0.15, 1.5), 'frame_rate_hz': (2.5, 10.0),
         'hfov_deg': (50.0, 110.0)}
 
 
-def _digest(seed, config, frames):
-    """Return the SHA-256 of a sequence's plan and of some of its rendered frames."""
-    sequence = SyntheticSequence(seed, config)
-    digest = hashlib.sha256()
-    for array in (sequence.world_T_camera, sequence.stamps, sequence.speed, sequence.stopping,
-                  sequence.town_T_camera):
-        digest.update(np.ascontiguousarray(array).tobytes())
-    k = sequence.intrinsics
-    digest.update(repr((k.fx, k.fy, k.cx, k.cy, k.width, k.height)).encode())
-    for index in frames:
-        frame = sequence.render(index)
-        for array in (frame.image, frame.depth, frame.moving, frame.sky):
-            digest.update(np.ascontiguousarray(array).tobytes())
-    return digest.hexdigest()
+#: The default world as commit 155052f (before the ranges existed) rendered it: the plans
+#: and some frames of two sequences (test/data/golden/README.md says how it was made).
+GOLDEN = Path(__file__).resolve().parent / 'golden' / 'synthetic_defaults_155052f.npz'
+GOLDEN_SEQUENCES = {
+    'a': (0, SyntheticConfig(frames=40, width=64, height=24, moving_objects=2), [0, 20, 39]),
+    'b': (901, SyntheticConfig(frames=40, width=96, height=32, moving_objects=3,
+                               tall_vehicle_share=0.5), [0, 39])}
 
 
-def test_defaults_reproduce_the_old_frames_bit_for_bit():
-    # Digests of the world as it rendered before the ranges existed (commit 155052f).
-    assert _digest(0, SyntheticConfig(frames=40, width=64, height=24, moving_objects=2),
-                   [0, 20, 39]) == \
-        '527dadd5361548c285fc47cfef0b99c143f243d2447385355129b00176e9f69b'
-    assert _digest(901, SyntheticConfig(frames=40, width=96, height=32, moving_objects=3,
-                                        tall_vehicle_share=0.5), [0, 39]) == \
-        '905297ca465a8c973ceb3c3b2732a8d9a363e384082dc7d341993dd7f85b8151'
+def test_defaults_reproduce_the_old_frames():
+    # Bit for bit on one CPU (checked against 155052f itself); across CPUs the ray casts round
+    # differently (AVX2 against AVX-512 kernels), so the frames get a float tolerance and the
+    # 8-bit images one grey level on a few pixels. A changed default (height, speed, town)
+    # moves whole objects: far outside these bounds.
+    golden = np.load(GOLDEN)
+    for tag, (seed, config, frames) in GOLDEN_SEQUENCES.items():
+        sequence = SyntheticSequence(seed, config)
+        for name in ('world_T_camera', 'stamps', 'speed', 'stopping', 'town_T_camera'):
+            np.testing.assert_allclose(np.asarray(getattr(sequence, name), dtype=float),
+                                       golden[f'{tag}_{name}'].astype(float), rtol=1e-9,
+                                       atol=1e-9, err_msg=f'{tag} {name}')
+        k = sequence.intrinsics
+        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == tuple(golden[f'{tag}_k'])
+        for index in frames:
+            frame = sequence.render(index)
+            image = frame.image.astype(int) - golden[f'{tag}_{index}_image'].astype(int)
+            assert abs(image).max() <= 1 and (image != 0).mean() <= 0.01, (tag, index)
+            depth, old = frame.depth, golden[f'{tag}_{index}_depth']
+            assert np.array_equal(np.isfinite(depth), np.isfinite(old)), (tag, index)
+            np.testing.assert_allclose(depth[np.isfinite(old)], old[np.isfinite(old)],
+                                       rtol=1e-5, err_msg=f'{tag} {index} depth')
+            for mask in ('moving', 'sky'):
+                differ = (np.asarray(getattr(frame, mask)) != golden[f'{tag}_{index}_{mask}'])
+                assert differ.mean() <= 0.005, (tag, index, mask)
 
 
 def test_ranges_are_drawn_per_seed_within_bounds_and_leave_the_town_alone():

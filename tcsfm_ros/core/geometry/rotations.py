@@ -12,6 +12,7 @@ Conventions (the ROS ``geometry_msgs/Quaternion`` and TUM order):
 * Leading batch dimensions ``[...]`` are kept, as in kornia's ``conversions`` module.
 """
 
+import math
 from typing import Tuple
 
 import numpy as np
@@ -68,39 +69,36 @@ def matrix_to_quaternion(rotation) -> np.ndarray:
     r = np.asarray(rotation, dtype=np.float64)
     if r.shape[-2:] != (3, 3):
         raise ValueError(f'rotation matrices need shape [..., 3, 3], got {r.shape}')
-    shape = r.shape[:-2]
-    r = r.reshape(-1, 3, 3)
-    trace = np.trace(r, axis1=1, axis2=2)
-    diag = np.stack([r[:, 0, 0], r[:, 1, 1], r[:, 2, 2], trace], axis=1)
-    branch = np.argmax(diag, axis=1)
-    q = np.empty((r.shape[0], 4))
-    for k in range(4):
-        sel = branch == k
-        if np.any(sel):
-            q[sel] = _shepperd_branch(r[sel], trace[sel], k)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q.reshape(shape + (4,))
+    # Plain floats, one matrix at a time: a published pose is one matrix, where numpy's
+    # per-call cost is most of the time (5 us here against 60 us vectorised), and the
+    # largest batches (a bag's TF, a long trajectory) stay in the milliseconds.
+    q = np.array([_shepperd(m) for m in r.reshape(-1, 3, 3).tolist()], dtype=np.float64)
+    return q.reshape(r.shape[:-2] + (4,))
 
 
-def _shepperd_branch(m: np.ndarray, trace: np.ndarray, k: int) -> np.ndarray:
-    """Quaternions ``[N, 4]`` of matrices ``m`` ``[N, 3, 3]`` whose largest diagonal is ``k``.
+def _shepperd(m) -> Tuple[float, float, float, float]:
+    """Return the unit quaternion ``(x, y, z, w)``, ``w >= 0``, of one matrix ``m`` (3 rows).
 
-    ``k`` is 0, 1, 2 (``R_kk`` largest: the ``x``, ``y`` or ``z`` component comes from the
-    square root) or 3 (the trace is largest: ``w`` does).
+    The largest of ``R00, R11, R22, trace`` (the first on a tie) picks the branch: the
+    component computed from a square root, far from zero.
     """
+    trace = m[0][0] + m[1][1] + m[2][2]
+    k = max(range(4), key=(m[0][0], m[1][1], m[2][2], trace).__getitem__)
     if k == 3:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        return np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
-                         (m[:, 1, 0] - m[:, 0, 1]) / s, 0.25 * s], axis=1)
-    i, j, n = k, (k + 1) % 3, (k + 2) % 3
-    s = 2.0 * np.sqrt(np.maximum(1.0 + m[:, i, i] - m[:, j, j] - m[:, n, n], 0.0))
-    comp = np.empty((m.shape[0], 4))
-    comp[:, i] = 0.25 * s
-    comp[:, j] = (m[:, j, i] + m[:, i, j]) / s
-    comp[:, n] = (m[:, n, i] + m[:, i, n]) / s
-    comp[:, 3] = (m[:, n, j] - m[:, j, n]) / s
-    return comp
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s,
+             0.25 * s]
+    else:
+        i, j, n = k, (k + 1) % 3, (k + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + m[i][i] - m[j][j] - m[n][n], 0.0)) or math.nan
+        q = [0.0] * 4
+        q[i] = 0.25 * s
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[n] = (m[n][i] + m[i][n]) / s
+        q[3] = (m[n][j] - m[j][n]) / s
+    norm = math.sqrt(sum(v * v for v in q))
+    sign = -1.0 if q[3] < 0 else 1.0
+    return tuple(sign * v / norm for v in q)
 
 
 def slerp(q0, q1, alpha: float) -> np.ndarray:

@@ -41,22 +41,32 @@ def node_camera(spec):
 def node_figures(recorded, tracked, spec) -> Dict[str, object]:
     """Turn the harness's stamps and the node's tracker times into latency and rate figures.
 
+    The node's overhead of a frame is the time from the camera handing its image to DDS until
+    the Odometry is received, minus the node's tracker time: DDS both ways, rclpy, the
+    callbacks, the hand-off to the worker, the pipeline and the Odometry message. The camera's
+    own message building and CameraInfo publication (``camera_publish``) come before it.
+
     Args:
-        recorded: the harness's ``{'latency': [[stamp_ns, receipt_ns or None]], 'sustained':
-            [...], 'published_s': seconds}`` (wall-clock ns shared by the processes).
+        recorded: the harness's ``{'latency': [[stamp_ns, receipt_ns or None, handed_ns]],
+            'sustained': [[stamp_ns, receipt_ns or None]], 'published_s': seconds}``
+            (wall-clock ns shared by the processes; ``handed_ns``: the image went to DDS, the
+            stamp itself where a row has none).
         tracked: ``{stamp_ns: ms}``, the node's own tracker time per frame.
         spec: the run's settings (``rate_hz``).
     """
     import numpy as np
-    latency_rows = [(s, r) for s, r in recorded['latency'][2:] if r is not None]  # 2 warm-up
-    e2e = [(r - s) / 1e6 for s, r in latency_rows]
-    tracker = [tracked[s] for s, _ in latency_rows if s in tracked]
-    overhead = [(r - s) / 1e6 - tracked[s] for s, r in latency_rows if s in tracked]
+    latency_rows = [(row[0], row[1], row[2] if len(row) > 2 else row[0])
+                    for row in recorded['latency'][2:] if row[1] is not None]  # 2 warm-up
+    e2e = [(r - s) / 1e6 for s, r, _ in latency_rows]
+    camera_publish = [(h - s) / 1e6 for s, _, h in latency_rows]
+    tracker = [tracked[s] for s, _, _ in latency_rows if s in tracked]
+    overhead = [(r - h) / 1e6 - tracked[s] for s, r, h in latency_rows if s in tracked]
     sustained = recorded['sustained']
     got = sorted(r for _, r in sustained if r is not None)
     rate = (len(got) - 1) / ((got[-1] - got[0]) / 1e9) if len(got) > 1 else 0.0
     out = {'latency_frames': len(e2e),
            'end_to_end': summary(e2e) if e2e else None,
+           'camera_publish': summary(camera_publish) if camera_publish else None,
            'tracker_in_node': summary(tracker) if tracker else None,
            'overhead': summary(overhead) if overhead else None,
            'sustained': {'published': len(sustained), 'input_rate_hz': spec['rate_hz'],
@@ -75,7 +85,8 @@ def node_result(raw, spec) -> Dict[str, object]:
     ``raw``: the driver's ``{'model', 'bare_tracker_ms': [ms], 'modes': {mode: {'recorded',
     'tracked': [[stamp_ns, ms]], 'node_counters'}}}``.
     """
-    out = {'model': raw['model'], 'bare_tracker': summary(raw['bare_tracker_ms']), 'modes': {}}
+    out = {'model': raw['model'], 'bare_tracker': summary(raw['bare_tracker_ms']), 'modes': {},
+           'executor': raw.get('executor', 'single_threaded')}
     for mode, run in raw['modes'].items():
         tracked = {int(stamp): ms for stamp, ms in run['tracked']}
         out['modes'][mode] = node_figures(run['recorded'], tracked, spec)
@@ -87,15 +98,21 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
     """Run the node benchmark in a loopback-only network namespace (``unshare -rn``)."""
     if importlib.util.find_spec('rclpy') is None:
         return {'skipped': 'rclpy is not importable'}
+    # (label, architecture, vo_node's executor): the shipped size also with the Python
+    # single-threaded executor, the one an rclpy older than Kilted has (the A/B of the hand-off).
     archs = archs or ([('tiny (quick test)', {'image_height': 64, 'image_width': 192,
                                               'encoder_width': 8,
-                                              'egomotion_channels': [8] * 7})] if quick else
-                      [('shipped architecture 64x192', SHIPPED_ARCH),
-                       ('authors architecture 192x640', FULL_ARCH)])
+                                              'egomotion_channels': [8] * 7}, 'auto')]
+                      if quick else
+                      [('shipped architecture 64x192', SHIPPED_ARCH, 'auto'),
+                       ('shipped architecture 64x192, single_threaded executor', SHIPPED_ARCH,
+                        'single_threaded'),
+                       ('authors architecture 192x640', FULL_ARCH, 'auto')])
     out = {}
-    for label, arch in archs:
+    for label, arch, executor in archs:
         full = arch is FULL_ARCH
         spec = {'model': arch, 'threads': threads, 'image_size': list(NODE_IMAGE_SIZE),
+                'executor': executor,
                 'latency_frames': 5 if quick else (8 if full else 22),
                 'sustained_frames': 8 if quick else (12 if full else 60),
                 'rate_hz': 30.0, 'timeout_s': 60.0, 'drain_s': 60.0 if not full else 120.0,
@@ -116,10 +133,13 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
             result = node_result(json.loads(Path(spec['out']).read_text()), spec)
         result['label'] = label
         result['conditions'] = (
-            f'vo_node (SingleThreadedExecutor, as its main) in one process, the camera and the '
-            f'Odometry recorder in a second, over Fast DDS on loopback in a private network '
-            f'namespace; rgb8 {NODE_IMAGE_SIZE[1]}x{NODE_IMAGE_SIZE[0]} images with CameraInfo; '
-            f'latency: one frame in flight; sustained: {spec["sustained_frames"]} frames '
-            f'published at {spec["rate_hz"]:g} Hz')
+            f'vo_node (executor {result["executor"]}, as its main) in one process, the camera '
+            f'and the Odometry recorder in a second, over Fast DDS on loopback in a private '
+            f'network namespace; rgb8 {NODE_IMAGE_SIZE[1]}x{NODE_IMAGE_SIZE[0]} images with '
+            f'CameraInfo; latency: one frame in flight; end to end: from the image stamp (the '
+            f'camera starts building its messages) to the Odometry received; overhead: from the '
+            f'image handed to DDS (after its CameraInfo) to the Odometry received, minus the '
+            f'tracker; sustained: {spec["sustained_frames"]} frames published at '
+            f'{spec["rate_hz"]:g} Hz')
         out[label] = result
     return out

@@ -317,14 +317,16 @@ def _node_tables(node) -> List[str]:
         lines += [f'### {label}', '', result['conditions'] + '.', '',
                   f'Bare tracker (no ROS, same process, same frames): '
                   f'{_ms(result["bare_tracker"])} ms.', '',
-                  '| mode | end-to-end ms | tracker in node ms | overhead ms | overhead / '
-                  'tracker | sustained out Hz (in Hz) | published / odometry out |',
-                  '|---|---|---|---|---|---|---|']
+                  '| mode | end-to-end ms | camera publish ms | tracker in node ms | overhead ms '
+                  '| overhead / tracker | sustained out Hz (in Hz) | published / odometry out |',
+                  '|---|---|---|---|---|---|---|---|']
         for mode, f in result['modes'].items():
             s = f['sustained']
             fraction = f.get('overhead_fraction_of_tracker')
             fraction = 'n/a' if fraction is None else f'{100 * fraction:.1f} %'
-            lines.append(f'| {mode} | {_ms(f["end_to_end"])} | {_ms(f["tracker_in_node"])} | '
+            camera = _ms(f['camera_publish']) if f.get('camera_publish') else 'n/a'
+            lines.append(f'| {mode} | {_ms(f["end_to_end"])} | {camera} | '
+                         f'{_ms(f["tracker_in_node"])} | '
                          f'{_ms(f["overhead"])} | {fraction} | {s["output_rate_hz"]:.2f} '
                          f'({s["published_rate_hz"]:.1f}) | {s["published"]} / '
                          f'{s["odometry_out"]} |')

@@ -194,15 +194,18 @@ def tracker_stream(work: Workload, device, frames: int, passes: int = 4, pft=Non
     The frames are smoothly shifted crops of one random texture at KITTI size, so the
     egomotion and scale stages see a changing image; PFT off unless ``pft`` (a
     :class:`PFTConfig`) is given, the pose refinement as the config's default unless
-    ``refine`` (an ``egomotion.refine`` value: ``'off'``, ``'photometric'``) is given.
-    Returns ``{'total': summary, 'stages': {stage: summary}}`` (ms per frame).
+    ``refine`` (an ``egomotion.refine`` value: ``'off'``, ``'photometric'``) is given. The
+    forwards run in torch, as every other figure of the ``speed`` section (the ``backends``
+    section times the others). Returns ``{'total': summary, 'stages': {stage: summary}}``
+    (ms per frame).
     """
     import numpy as np
 
-    from tcsfm_ros.core.config import Config, EgomotionConfig
+    from tcsfm_ros.core.config import Config, EgomotionConfig, InferenceConfig
     from tcsfm_ros.core.geometry.camera import Intrinsics
     from tcsfm_ros.core.tracker import Tracker
-    config = Config(model=work.model, egomotion=EgomotionConfig(iterations=passes))
+    config = Config(model=work.model, egomotion=EgomotionConfig(iterations=passes),
+                    inference=InferenceConfig(backend='torch'))
     if pft is not None:
         config = dataclasses.replace(config, pft=pft)
     if refine is not None:
