@@ -68,9 +68,10 @@ def twist(previous: Optional[np.ndarray], current: np.ndarray,
 
 def depth_for_message(depth_m: np.ndarray, max_range_m: float) -> np.ndarray:
     """Return REP-118 depth ``[H,W]``: float32 m, NaN invalid, +Inf from ``max_range_m`` on."""
-    depth = depth_m.astype(np.float32).copy()
-    depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
-    depth[depth >= max_range_m] = np.inf
+    depth = np.array(depth_m, dtype=np.float32)  # a copy: the estimate's array stays
+    with np.errstate(invalid='ignore'):
+        depth[~((depth > 0) & (depth < np.inf))] = np.nan  # NaN, +-Inf, zero, negative
+        depth[depth >= max_range_m] = np.inf
     return depth
 
 

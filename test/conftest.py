@@ -20,6 +20,9 @@ from typing import List, Optional
 
 import pytest
 
+# What ``auto`` tries in the package, kept before the session fixture empties it.
+from tcsfm_ros.core.backends import AUTO_ORDER as _REAL_AUTO_ORDER
+
 #: The environment variable that names the shared folder.
 SHARED_DIR_VARIABLE = 'TCSFM_SHARED_DIR'
 #: A file every complete shared folder holds.
@@ -57,9 +60,18 @@ def shared_data_dir() -> Path:
     return shared_dir()
 
 
+@pytest.fixture(scope='session', autouse=True)
+def _auto_backend_is_torch_here():
+    """Make ``inference.backend: auto`` torch for the session (module fixtures included)."""
+    from tcsfm_ros.core import backends
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(backends, 'AUTO_ORDER', ())
+        yield
+
+
 @pytest.fixture(autouse=True)
-def _auto_backend_is_torch_here(request, monkeypatch):
-    """Make ``inference.backend: auto`` torch unless the test is marked ``auto_backend``."""
-    if request.node.get_closest_marker('auto_backend') is None:
+def _auto_backend_where_marked(request, monkeypatch):
+    """Give a test marked ``auto_backend`` the package's ``AUTO_ORDER`` (openvino first)."""
+    if request.node.get_closest_marker('auto_backend') is not None:
         from tcsfm_ros.core import backends
-        monkeypatch.setattr(backends, 'AUTO_ORDER', ())
+        monkeypatch.setattr(backends, 'AUTO_ORDER', _REAL_AUTO_ORDER)

@@ -191,4 +191,6 @@ def pose_covariance(quality: float, lost_quality: float = LOST_QUALITY):
     else:
         growth = 1.0 + (quality / (0.1 * lost_quality)) ** 2
         diagonal = [BASE_POSITION_VARIANCE * growth] * 3 + [BASE_ROTATION_VARIANCE * growth] * 3
-    return np.diag(diagonal).reshape(-1), lost
+    covariance = np.zeros(36)
+    covariance[::7] = diagonal  # the diagonal of the row-major 6x6
+    return covariance, lost

@@ -48,13 +48,16 @@ def harness(spec_path) -> int:
     Image stamps are the wall clock when the camera starts building the messages
     (``time.time_ns``, shared by the processes of one machine), so ``receipt - stamp`` is the
     latency from capture; each latency frame also records when the image was handed to DDS
-    (after its CameraInfo), where the node's part begins.
+    (its CameraInfo first, the image's publish call returned), where the node's part begins.
+    The receipt is timed as the Odometry's bytes reach the recorder's callback (a raw
+    subscription), before the recorder parses them.
     """
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CameraInfo, Image
 
+    from tcsfm_ros.ros import conversions
     from tcsfm_ros.ros.spinning import Spinner
     spec = json.loads(Path(spec_path).read_text())
     reliable = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -66,23 +69,24 @@ def harness(spec_path) -> int:
     received = {}
     arrived = threading.Event()  # waited on, not polled: a polling loop takes CPU and GIL
 
-    def on_odometry(msg):
-        received.setdefault(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
-                            time.time_ns())
+    def on_odometry(serialized):  # raw: timed when its bytes arrive, before any parsing
+        now = time.time_ns()
+        stamp = conversions.from_cdr(serialized, 'nav_msgs/msg/Odometry', Odometry).header.stamp
+        received.setdefault(stamp.sec * 1_000_000_000 + stamp.nanosec, now)
         arrived.set()
-    odometry = node.create_subscription(Odometry, 'odom', on_odometry, reliable)
+    odometry = node.create_subscription(Odometry, 'odom', on_odometry, reliable, raw=True)
     spinner = Spinner(context, [node]).start()
     height, width, camera = node_camera(spec)
     frames = texture_frames(spec['latency_frames'] + spec['sustained_frames'], (height, width))
 
-    handed = {}  # stamp -> when the image went to DDS (after its CameraInfo)
+    handed = {}  # stamp -> when DDS had the image (its publish call returned)
 
     def publish(image):
         stamp = time.time_ns()
         image_msg, info_msg = _messages(image, stamp, camera)
         info_pub.publish(info_msg)
-        handed[stamp] = time.time_ns()
         image_pub.publish(image_msg)
+        handed[stamp] = time.time_ns()
         return stamp
 
     deadline = time.monotonic() + 20

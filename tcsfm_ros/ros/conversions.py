@@ -5,47 +5,87 @@ What goes into them (twist, covariance, REP-118 depth, the path) is computed onc
 :mod:`tcsfm_ros.core.geometry.rotations`.
 """
 
-from typing import Sequence
+import functools
+from typing import Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.rotations import matrix_to_quaternion
+from tcsfm_ros.data.bags.typestores import newest_typestore
+
+#: Encapsulation ids of plain CDR (big, little endian), the format of rmw_fastrtps and
+#: rmw_cyclonedds for ROS 2 types and of ROS 2 bags: what rosbags' parser reads.
+PLAIN_CDR = (b'\x00\x00', b'\x00\x01')
 
 
-def pose_message(transform: np.ndarray) -> Pose:
-    """Return a geometry_msgs Pose for a ``[4,4]`` transform (m)."""
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in transform[:3, 3])
-    q = matrix_to_quaternion(transform[:3, :3])
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
-        float(v) for v in q)
+@functools.lru_cache(maxsize=None)
+def _typestore():
+    return newest_typestore()
+
+
+def from_cdr(serialized: bytes, msgtype: str, msg_class):
+    """Return the message of a raw subscription's sample (``raw=True``: serialized CDR).
+
+    Plain CDR goes through rosbags' parser, whose arrays are read-only numpy views of
+    ``serialized``: rclpy's own take builds a Python message and copies an image's bytes
+    twice on the way (0.4-0.9 ms for a 340 kB rgb8 frame on a 2-core CPU, against 0.06 ms).
+    Any other encapsulation goes through rclpy's deserializer (``msg_class``). Either way the
+    result has the message's field names (``header.stamp.sec``, ``data``, ``k``...).
+
+    Args:
+        serialized: the sample, 4 bytes of encapsulation header first.
+        msgtype: its ROS 2 type name, ``'sensor_msgs/msg/Image'``.
+        msg_class: its rclpy class (``sensor_msgs.msg.Image``), for the fallback.
+
+    Raises:
+        ValueError: the bytes are not a ``msgtype`` (names the type and the size).
+    """
+    try:
+        if serialized[:2] in PLAIN_CDR:
+            return _typestore().deserialize_cdr(serialized, msgtype)
+        return deserialize_message(serialized, msg_class)
+    except Exception as error:  # noqa: B902 - whatever the parser raises, the frame is bad
+        raise ValueError(f'undecodable {msgtype} ({len(serialized)} bytes): '
+                         f'{type(error).__name__}: {error}') from None
+
+
+def pose_message(transform: np.ndarray, into: Optional[Pose] = None) -> Pose:
+    """Return a geometry_msgs Pose for a ``[4,4]`` transform (m); fills ``into`` if given."""
+    pose = Pose() if into is None else into
+    position, orientation = pose.position, pose.orientation
+    position.x, position.y, position.z = np.asarray(transform[:3, 3], np.float64).tolist()
+    orientation.x, orientation.y, orientation.z, orientation.w = matrix_to_quaternion(
+        transform[:3, :3]).tolist()
     return pose
 
 
 def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,
                      covariance: Sequence[float], linear: Sequence[float],
-                     angular: Sequence[float]) -> Odometry:
+                     angular: Sequence[float], into: Optional[Odometry] = None) -> Odometry:
     """Build the Odometry (REP-105: pose of ``child_frame`` in ``header.frame_id``).
 
     ``covariance`` (36, row-major 6x6) goes to the pose and the twist; ``linear`` (m/s) and
     ``angular`` (rad/s) are the base's twist in the base frame
-    (:class:`tcsfm_ros.pipeline.Output`).
+    (:class:`tcsfm_ros.pipeline.Output`). ``into``: a message to overwrite instead of building
+    one (every field is set; a publisher copies a message when it publishes, so one message
+    can be reused: constructing an Odometry's nested messages costs more than filling them).
     """
-    msg = Odometry()
+    msg = Odometry() if into is None else into
     msg.header = header
     msg.child_frame_id = child_frame
-    msg.pose.pose = pose_message(odom_T_base)
+    pose_message(odom_T_base, msg.pose.pose)
     covariance = np.asarray(covariance, dtype=np.float64).reshape(36)
     msg.pose.covariance = covariance
-    msg.twist.covariance = covariance.copy()
+    msg.twist.covariance = covariance
     twist = msg.twist.twist
-    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
-    twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
+    twist.linear.x, twist.linear.y, twist.linear.z = np.asarray(linear, np.float64).tolist()
+    twist.angular.x, twist.angular.y, twist.angular.z = np.asarray(angular, np.float64).tolist()
     return msg
 
 

@@ -21,6 +21,7 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -47,6 +48,7 @@ except ImportError:  # pragma: no cover - depends on the installation
 
 #: Images an ``all``-mode node holds while no CameraInfo has arrived (``latest``: queue.size).
 WAITING_FOR_CAMERA_INFO = 100
+CAMERA_INFO_MSGTYPE = 'sensor_msgs/msg/CameraInfo'
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -145,13 +147,19 @@ class VoNode(Node):
         # exclusive default group, so this needs no lock).
         self._waiting = deque(maxlen=WAITING_FOR_CAMERA_INFO if self.params.queue_mode == 'all'
                               else self.params.queue_size)
-        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, qos)
-        self._msgtype = IMAGE_MSGTYPE
+        # Raw subscriptions: the callbacks parse the CDR themselves (conversions.from_cdr),
+        # which for an image is a zero-copy view instead of rclpy's Python message.
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, qos, raw=True)
         if self.params.image_transport == 'compressed':
-            self._msgtype = COMPRESSED_MSGTYPE
-            self.create_subscription(CompressedImage, 'image/compressed', self._on_image, qos)
+            self._msgtype, self._msg_class = COMPRESSED_MSGTYPE, CompressedImage
+            topic = 'image/compressed'
         else:
-            self.create_subscription(Image, 'image', self._on_image, qos)
+            self._msgtype, self._msg_class, topic = IMAGE_MSGTYPE, Image, 'image'
+        self.create_subscription(self._msg_class, topic, self._on_image, qos, raw=True)
+        for msgtype, msg_class in ((CAMERA_INFO_MSGTYPE, CameraInfo),
+                                   (self._msgtype, self._msg_class)):  # build the parsers now
+            conversions.from_cdr(serialize_message(msg_class()), msgtype, msg_class)
+        self._odom_msg = Odometry()  # filled and published by the worker for every frame
         out_qos = QoSProfile(depth=10) if self.params.queue_mode == 'latest' else RELIABLE_ALL
         self._odom_pub = self.create_publisher(Odometry, 'odom', out_qos)
         self._depth_pub = self.create_publisher(Image, 'depth/image', out_qos)
@@ -165,8 +173,9 @@ class VoNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
 
     # -- callbacks: convert and enqueue ---------------------------------------------------
-    def _on_camera_info(self, msg: CameraInfo):
+    def _on_camera_info(self, serialized: bytes):
         try:
+            msg = conversions.from_cdr(serialized, CAMERA_INFO_MSGTYPE, CameraInfo)
             if not self.pipeline.set_camera(msg.k, msg.p, msg.d, msg.distortion_model,
                                             msg.width, msg.height, msg.r):
                 return  # unchanged: the cached model (and its maps) stays
@@ -177,9 +186,16 @@ class VoNode(Node):
         while self._waiting:  # images that arrived before the first CameraInfo, in order
             self._accept_image(*self._waiting.popleft())
 
-    def _on_image(self, msg):
+    def _on_image(self, serialized: bytes):
+        received = time.monotonic()
         self._counters.received += 1
-        self._accept_image(msg, time.monotonic())
+        try:
+            msg = conversions.from_cdr(serialized, self._msgtype, self._msg_class)
+        except ValueError as error:
+            self._counters.rejected += 1
+            self._report(f'image rejected: {error}')
+            return
+        self._accept_image(msg, received)
 
     def _accept_image(self, msg, received):
         if self.pipeline.camera is None:  # hold it (bounded) until the first CameraInfo
@@ -261,7 +277,7 @@ class VoNode(Node):
         pose = output.odom_T_base
         self._odom_pub.publish(conversions.odometry_message(
             odom_header, self.params.base_frame, pose, output.covariance, output.linear,
-            output.angular))
+            output.angular, into=self._odom_msg))
         estimate = output.estimate
         self._state = 'lost' if output.lost and estimate.index > 0 else 'tracking'
         self._scale = (estimate.scale, estimate.scale_source)

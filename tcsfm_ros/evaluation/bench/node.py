@@ -41,16 +41,17 @@ def node_camera(spec):
 def node_figures(recorded, tracked, spec) -> Dict[str, object]:
     """Turn the harness's stamps and the node's tracker times into latency and rate figures.
 
-    The node's overhead of a frame is the time from the camera handing its image to DDS until
-    the Odometry is received, minus the node's tracker time: DDS both ways, rclpy, the
-    callbacks, the hand-off to the worker, the pipeline and the Odometry message. The camera's
-    own message building and CameraInfo publication (``camera_publish``) come before it.
+    The node's overhead of a frame is the time from the camera handing its image to DDS (its
+    publish call returned) until the Odometry's bytes reach the recorder, minus the node's
+    tracker time: DDS both ways, rclpy, the callbacks, the hand-off to the worker, the
+    pipeline and the Odometry message. The camera's own work (building its messages,
+    publishing the CameraInfo and the image: ``camera_publish``) comes before it.
 
     Args:
         recorded: the harness's ``{'latency': [[stamp_ns, receipt_ns or None, handed_ns]],
             'sustained': [[stamp_ns, receipt_ns or None]], 'published_s': seconds}``
-            (wall-clock ns shared by the processes; ``handed_ns``: the image went to DDS, the
-            stamp itself where a row has none).
+            (wall-clock ns shared by the processes; ``handed_ns``: the image's publish call
+            returned, the stamp itself where a row has none).
         tracked: ``{stamp_ns: ms}``, the node's own tracker time per frame.
         spec: the run's settings (``rate_hz``).
     """
@@ -137,9 +138,10 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
             f'and the Odometry recorder in a second, over Fast DDS on loopback in a private '
             f'network namespace; rgb8 {NODE_IMAGE_SIZE[1]}x{NODE_IMAGE_SIZE[0]} images with '
             f'CameraInfo; latency: one frame in flight; end to end: from the image stamp (the '
-            f'camera starts building its messages) to the Odometry received; overhead: from the '
-            f'image handed to DDS (after its CameraInfo) to the Odometry received, minus the '
-            f'tracker; sustained: {spec["sustained_frames"]} frames published at '
+            f'camera starts building its messages) to the Odometry received (its bytes reach '
+            f'the recorder, a raw subscription); camera publish: building and publishing the '
+            f'CameraInfo and the image; overhead: from the image handed to DDS (its publish '
+            f'call returned) to the Odometry received, minus the tracker; sustained: {spec["sustained_frames"]} frames published at '
             f'{spec["rate_hz"]:g} Hz')
         out[label] = result
     return out
