@@ -141,7 +141,7 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
             f'camera starts building its messages) to the Odometry received (its bytes reach '
             f'the recorder, a raw subscription); camera publish: building and publishing the '
             f'CameraInfo and the image; overhead: from the image handed to DDS (its publish '
-            f'call returned) to the Odometry received, minus the tracker; sustained: {spec["sustained_frames"]} frames published at '
-            f'{spec["rate_hz"]:g} Hz')
+            f'call returned) to the Odometry received, minus the tracker; sustained: '
+            f'{spec["sustained_frames"]} frames published at {spec["rate_hz"]:g} Hz')
         out[label] = result
     return out
