@@ -114,8 +114,9 @@ def decode_raw(height: int, width: int, encoding: str, step: int, data,
         return image.astype(np.uint16), kind
     if encoding in _BAYER_TO_RGB:
         return cv2.cvtColor(np.ascontiguousarray(rows), _BAYER_TO_RGB[encoding]), kind
-    image = np.ascontiguousarray(rows).reshape(height, width, channels) if channels > 1 \
-        else np.array(rows)
+    image = np.array(rows)  # a copy, even of unpadded rows (never a view of the sample)
+    if channels > 1:
+        image = image.reshape(height, width, channels)
     if encoding in _COLOUR_CONVERSIONS:
         image = cv2.cvtColor(image, _COLOUR_CONVERSIONS[encoding])
     return image, kind

@@ -201,7 +201,8 @@ def _run_mode(spec, model, mode: str):
         vo.destroy_node()
         rclpy.shutdown(context=context)
     return {'recorded': recorded, 'tracked': sorted(tracked.items()),
-            'node_counters': node_counts, 'executor': vo.executor_kind}
+            'node_counters': node_counts, 'executor': vo.executor_kind,
+            'backend': vo.tracker.forwards['egomotion']['backend']}
 
 
 def driver(spec_path) -> int:
@@ -218,8 +219,10 @@ def driver(spec_path) -> int:
     model = ModelConfig(**spec['model'])
     modes = {mode: _run_mode(spec, model, mode) for mode in ('latest', 'all')}
     results = {'model': spec['model'], 'bare_tracker_ms': _bare_tracker_ms(spec, model),
-               'executor': modes['all'].pop('executor'), 'modes': modes}
+               'executor': modes['all'].pop('executor'), 'backend': modes['all'].pop('backend'),
+               'modes': modes}
     modes['latest'].pop('executor')
+    modes['latest'].pop('backend')
     Path(spec['out']).write_text(json.dumps(results))
     return 0
 

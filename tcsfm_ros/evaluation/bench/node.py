@@ -87,7 +87,8 @@ def node_result(raw, spec) -> Dict[str, object]:
     'tracked': [[stamp_ns, ms]], 'node_counters'}}}``.
     """
     out = {'model': raw['model'], 'bare_tracker': summary(raw['bare_tracker_ms']), 'modes': {},
-           'executor': raw.get('executor', 'single_threaded')}
+           'executor': raw.get('executor', 'single_threaded'),
+           'backend': raw.get('backend', 'torch')}
     for mode, run in raw['modes'].items():
         tracked = {int(stamp): ms for stamp, ms in run['tracked']}
         out['modes'][mode] = node_figures(run['recorded'], tracked, spec)
@@ -134,7 +135,8 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
             result = node_result(json.loads(Path(spec['out']).read_text()), spec)
         result['label'] = label
         result['conditions'] = (
-            f'vo_node (executor {result["executor"]}, as its main) in one process, the camera '
+            f'vo_node (executor {result["executor"]}, as its main; inference.backend auto: '
+            f'{result["backend"]}) in one process, the camera '
             f'and the Odometry recorder in a second, over Fast DDS on loopback in a private '
             f'network namespace; rgb8 {NODE_IMAGE_SIZE[1]}x{NODE_IMAGE_SIZE[0]} images with '
             f'CameraInfo; latency: one frame in flight; end to end: from the image stamp (the '
