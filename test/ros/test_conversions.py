@@ -12,7 +12,7 @@ import pytest
 rclpy_serialization = pytest.importorskip('rclpy.serialization')
 sensor_msgs = pytest.importorskip('sensor_msgs.msg')
 
-from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402,I100 (after the importorskip)
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
