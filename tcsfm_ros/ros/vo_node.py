@@ -152,10 +152,11 @@ class VoNode(Node):
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, qos, raw=True)
         if self.params.image_transport == 'compressed':
             self._msgtype, self._msg_class = COMPRESSED_MSGTYPE, CompressedImage
-            topic = 'image/compressed'
+            self.create_subscription(CompressedImage, 'image/compressed', self._on_image, qos,
+                                     raw=True)
         else:
-            self._msgtype, self._msg_class, topic = IMAGE_MSGTYPE, Image, 'image'
-        self.create_subscription(self._msg_class, topic, self._on_image, qos, raw=True)
+            self._msgtype, self._msg_class = IMAGE_MSGTYPE, Image
+            self.create_subscription(Image, 'image', self._on_image, qos, raw=True)
         for msgtype, msg_class in ((CAMERA_INFO_MSGTYPE, CameraInfo),
                                    (self._msgtype, self._msg_class)):  # build the parsers now
             conversions.from_cdr(serialize_message(msg_class()), msgtype, msg_class)
