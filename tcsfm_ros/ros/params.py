@@ -23,6 +23,10 @@ from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference', 'motion')
 
 
+#: Values of vo_node's ``executor`` parameter (:func:`tcsfm_ros.ros.spinning.make_executor`).
+EXECUTOR_KINDS = ('auto', 'events', 'single_threaded')
+
+
 @dataclass(frozen=True)
 class NodeParameters:
     """The node's own parameters (frames, queue, outputs, model)."""
@@ -61,8 +65,9 @@ class NodeParameters:
             ('diagnostics.period_s', self.diagnostics_period_s > 0, '> 0'),
             ('diagnostics.stall_s', self.diagnostics_stall_s > 0, '> 0'),
             ('lost_quality', self.lost_quality > 0, '> 0'),
-            ('executor', self.executor in ('auto', 'events', 'single_threaded'),
-             "'auto', 'events' or 'single_threaded'"),
+            ('executor', self.executor in EXECUTOR_KINDS,
+             ', '.join(repr(kind) for kind in EXECUTOR_KINDS[:-1])
+             + f' or {EXECUTOR_KINDS[-1]!r}'),
         ]
         for name, ok, expected in checks:
             if not ok:

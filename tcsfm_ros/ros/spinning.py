@@ -33,13 +33,12 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from tcsfm_ros.ros.params import EXECUTOR_KINDS
+
 try:  # ROS 2 Kilted and newer; a robot's older rclpy has only the Python executors
     from rclpy.experimental import EventsExecutor
 except ImportError:  # pragma: no cover - depends on the installation
     EventsExecutor = None
-
-#: Values of vo_node's ``executor`` parameter (and of :func:`make_executor`'s ``kind``).
-EXECUTOR_KINDS = ('auto', 'events', 'single_threaded')
 
 
 def resolve_executor(kind: str) -> str:
