@@ -47,8 +47,7 @@ def test_a_raw_image_parses_as_rclpy_deserializes_it(seed, case):
     reference = deserialize_message(serialized, sensor_msgs.Image)
     assert (parsed.header.stamp.sec, parsed.header.stamp.nanosec) == (
         reference.header.stamp.sec, reference.header.stamp.nanosec)
-    for field in ('frame_id',):
-        assert getattr(parsed.header, field) == getattr(reference.header, field)
+    assert parsed.header.frame_id == reference.header.frame_id
     for field in ('height', 'width', 'encoding', 'step', 'is_bigendian'):
         assert getattr(parsed, field) == getattr(reference, field), field
     assert bytes(parsed.data) == bytes(reference.data)
