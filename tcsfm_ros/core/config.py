@@ -20,6 +20,7 @@ from typing import Any, Dict, Mapping
 from tcsfm_ros.core.config_model import (enum_field as _enum_field,  # noqa: F401
                                          InferenceConfig, ModelConfig, Parameterisation,
                                          require as _require, WarpConventionName)
+from tcsfm_ros.core.geometric import GeometryConfig
 from tcsfm_ros.core.motion import MotionConfig, MotionModel  # noqa: F401
 from tcsfm_ros.core.overrides import (apply_overrides, ConfigError,  # noqa: F401
                                       parse_overrides, read_yaml)
@@ -377,6 +378,7 @@ class Config:
     # The dotted names input.* are the documented interface, hence the builtin's name.
     input: InputConfig = field(default_factory=InputConfig)  # noqa: A003
     motion: MotionConfig = field(default_factory=MotionConfig)  # core/motion.py
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)  # core/geometric.py
     inference: InferenceConfig = field(default_factory=InferenceConfig)
 
     def __post_init__(self):

@@ -39,6 +39,7 @@ from tcsfm_ros.core.coupling import (average_forward_inverse, forward_inverse_eg
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
+from tcsfm_ros.core.hybrid import HybridFields, HybridMotion
 from tcsfm_ros.core.motion import MotionPrior
 from tcsfm_ros.core.networks.depth import disparity_to_depth, flip_post_process
 from tcsfm_ros.core.pft import DepthFineTuner
@@ -111,6 +112,17 @@ class Estimate:
             large sideways or backward component of the estimate).
         motion_contradictions: such frames since the tracker (re)started.
         motion_reverse: ``nonholonomic`` is moving backwards (``motion.allow_reverse``).
+        rotation_source, direction_source: where the rotation and the translation direction
+            came from: ``network``, ``refined_network``, ``geometry``,
+            ``geometry_rotation_only`` (rotation only) or ``standing`` (zero motion);
+            :mod:`tcsfm_ros.core.hybrid`.
+        step_source: where the step length came from: ``network``, ``road``,
+            ``triangulated``, ``previous``, ``standing`` or ``first_frame``.
+        geometry_fallback: why the geometric stage was not used ('' when it was, or off).
+        geometry_tracks, geometry_inliers: tracked corners and essential-matrix inliers.
+        geometry_parallax_px: median rotation-compensated track motion (input px; NaN).
+        road_pitch_deg: the road step's pitch correction of the road normal (deg; NaN).
+        road_region: the road step's pixels: ``ground`` or ``corridor`` ('' when unused).
 
     """
 
@@ -135,6 +147,15 @@ class Estimate:
     motion_contradiction: bool = False
     motion_contradictions: int = 0
     motion_reverse: bool = False
+    rotation_source: str = 'network'
+    direction_source: str = 'network'
+    step_source: str = 'first_frame'
+    geometry_fallback: str = ''
+    geometry_tracks: int = 0
+    geometry_inliers: int = 0
+    geometry_parallax_px: float = float('nan')
+    road_pitch_deg: float = float('nan')
+    road_region: str = ''
 
 
 @dataclass
@@ -147,6 +168,8 @@ class _Frame:
     intrinsics: Intrinsics
     was_mono: bool
     timings: Dict[str, float]
+    image_input: Optional[np.ndarray] = None  # [H,W(,3)] uint8 (geometry, road step)
+    k_input: Optional[np.ndarray] = None      # [3,3] float64 intrinsics of image_input
 
 
 class Tracker:
@@ -186,6 +209,13 @@ class Tracker:
         # Up (base +z) seen from the camera: the expected ground normal.
         self._up = base_R_camera.T[:, 2].to(self.device, self.dtype)
         self._centred = config.egomotion.window == 'centred'
+        # geometry.*: the rotation, direction and step from tracked corners and the road
+        # (core/hybrid.py); None keeps the network's motion at the scale in use.
+        geometry = config.geometry
+        self._hybrid = None
+        if geometry.mode != 'off' or geometry.step != 'network':
+            self._hybrid = HybridMotion(geometry, config.scale.camera_height_m,
+                                        -self._up.double().cpu().numpy())
         self._refine = None
         if config.egomotion.refine == 'photometric':
             self._refine = RefineSettings.from_config(config.egomotion)
@@ -210,6 +240,8 @@ class Tracker:
         self._frames_seen = 0
         self._prior.reset()
         self._processed = 0
+        if self._hybrid is not None:
+            self._hybrid.reset()
         if getattr(self, '_fine_tuner', None) is not None:
             self._fine_tuner.reset()
 
@@ -223,23 +255,28 @@ class Tracker:
         return (to_tensor(prepared.image, self.device, self.dtype), prepared.intrinsics,
                 prepared.was_mono)
 
-    def _scale(self, depth_units: torch.Tensor, k: torch.Tensor) -> Tuple[float, str]:
+    def _scale(self, depth_units: torch.Tensor, k: torch.Tensor):
+        """Return ``(scale m/unit, its source, [h,w] bool ground pixels or None)``."""
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
-        if cfg.mode is ScaleMode.CAMERA_HEIGHT or self._observer is not None:
-            # An observer sees the ground estimate in every mode (computed for it alone).
+        ground = None
+        if (cfg.mode is ScaleMode.CAMERA_HEIGHT or self._observer is not None
+                or (self._hybrid is not None and self._hybrid.needs_ground)):
+            # An observer sees the ground estimate in every mode (computed for it alone);
+            # the road step takes its road from it.
             ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
                                             cfg.min_ground_pixels, cfg.ground_normals)
             self._observe('scale', ground=ground)
+        mask = None if ground is None else ground.ground_mask[0, 0].cpu().numpy()
         if cfg.mode is ScaleMode.NETWORK:
-            return unit, 'network'
+            return unit, 'network', mask
         if cfg.mode is ScaleMode.FIXED:
-            return cfg.fixed_scale, 'fixed'
+            return cfg.fixed_scale, 'fixed', mask
         if bool(ground.valid[0]):
             self._scales.append(cfg.camera_height_m / float(ground.height[0]))
-            return float(np.median(self._scales)), 'camera_height'
+            return float(np.median(self._scales)), 'camera_height', mask
         if self._scales:
-            return float(np.median(self._scales)), 'camera_height_held'
-        return unit, 'camera_height_unavailable'
+            return float(np.median(self._scales)), 'camera_height_held', mask
+        return unit, 'camera_height_unavailable', mask
 
     def _observe(self, stage: str, **values):
         if self._observer is not None:
@@ -307,7 +344,11 @@ class Tracker:
         if self.config.input.flip_post_process:
             sigma = flip_post_process(sigma, self._depth_forward(torch.flip(tensor, [-1])))
         timings['depth'] = 1e3 * (time.perf_counter() - start)
-        return _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
+        frame = _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
+        if self._hybrid is not None and self._hybrid.needs_images:
+            frame.image_input = image
+            frame.k_input = intrinsics.matrix(torch.float64).numpy()
+        return frame
 
     def _estimate(self, frame: '_Frame', later_sources) -> Estimate:
         """Finish ``frame``: PFT on its window, scale, egomotion from the previous frame."""
@@ -323,16 +364,30 @@ class Tracker:
         self._observe('depth', sigma=sigma, depth=depth)
 
         start = time.perf_counter()
-        scale, scale_source = self._scale(depth, frame.k)
+        scale, scale_source, ground_mask = self._scale(depth, frame.k)
         timings['scale'] = 1e3 * (time.perf_counter() - start)
 
         previous_T_camera = np.eye(4)
-        quality, refined, motion = float('nan'), {}, {}
+        quality, refined, motion, hybrid = float('nan'), {}, {}, {}
+        if previous is None and self._hybrid is not None:
+            self._hybrid.start(frame.image_input, frame.k_input)
         if previous is not None:
             camera_T_previous, quality, refined = self._motion(frame, previous, depth, timings)
-            camera_T_previous = camera_T_previous.double().cpu()
-            camera_T_previous[:3, 3] *= scale
-            previous_T_camera = se3.inverse(camera_T_previous).numpy()
+            camera_T_previous = camera_T_previous.double().cpu().numpy()
+            if self._hybrid is None:
+                camera_T_previous[:3, 3] *= scale
+                source = 'refined_network' if refined.get('refine_applied') else 'network'
+                hybrid = HybridFields(source, source, 'network').as_dict()
+            else:
+                start = time.perf_counter()
+                camera_T_previous, fields = self._hybrid.motion(
+                    frame.image_input, frame.k_input, camera_T_previous, scale, scale_source,
+                    bool(refined.get('refine_applied')),
+                    (depth[0, 0] * scale).double().cpu().numpy(),
+                    frame.k[0].double().cpu().numpy(), ground_mask)
+                hybrid = fields.as_dict()
+                timings['geometry'] = 1e3 * (time.perf_counter() - start)
+            previous_T_camera = se3.inverse(torch.from_numpy(camera_T_previous)).numpy()
             # The motion prior (motion.model) acts on the final metric motion, after PFT
             # and the refinement, before the integration; free returns it unchanged.
             previous_T_camera, motion = self._prior.apply(previous_T_camera)
@@ -344,7 +399,7 @@ class Tracker:
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
             depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=frame.intrinsics,
             scale=scale, scale_source=scale_source, quality=quality,
-            was_mono=frame.was_mono, timings_ms=timings, **refined, **motion)
+            was_mono=frame.was_mono, timings_ms=timings, **refined, **motion, **hybrid)
         self._processed += 1
         return estimate
 

@@ -20,7 +20,8 @@ from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.session import LOST_QUALITY
 from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
-CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference', 'motion')
+CORE_SECTIONS = ('egomotion', 'scale', 'pft', 'camera', 'input', 'inference', 'motion',
+                 'geometry')
 
 
 #: Values of vo_node's ``executor`` parameter (:func:`tcsfm_ros.ros.spinning.make_executor`).
