@@ -27,8 +27,12 @@ def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.core.config import ConfigError
     from tcsfm_ros.evaluation.protocol import EvalError, run
+    from tcsfm_ros.core.platform import platform_overrides
     from tcsfm_ros.replay import ReplayError
     try:
+        # --platform under --set (a key the user names wins), recorded as the --set it is.
+        args.set = [f'{key}={value}' for key, value in platform_overrides(args.platform).items()
+                    if not any(item.startswith(key + '=') for item in args.set)] + args.set
         run(args)
     except (EvalError, CheckpointError, ConfigError, ReplayError, OSError, ValueError) as error:
         print(f'tcsfm eval: {error}', file=sys.stderr)
@@ -79,6 +83,8 @@ def add_parser(commands) -> argparse.ArgumentParser:
                         'sequence; runs under 100 m keep their 10-50 m lengths)')
     parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
                         help='further config overrides for every mode (e.g. pft.epochs=10)')
+    parser.add_argument('--platform', default='', help='platform preset for every mode: car | '
+                        'ground_robot | handheld (tcsfm_ros/core/platform.py); --set keys win')
     parser.add_argument('--device', default='cpu', help='auto | cpu | cuda | cuda:N '
                         '(default cpu)')
     parser.add_argument('--threads', type=int, default=0,

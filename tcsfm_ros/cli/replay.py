@@ -11,14 +11,17 @@ import sys
 def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.core.config import ConfigError
+    from tcsfm_ros.core.platform import platform_overrides
     from tcsfm_ros.data.bags import BagError
     from tcsfm_ros.replay import parse_overrides, replay, ReplayError, ReplaySettings
     try:
+        # --platform under --set: a key the user names wins over the preset.
+        overrides = dict(platform_overrides(args.platform), **parse_overrides(args.set))
         settings = ReplaySettings(
             image_topic=args.image_topic, info_topic=args.info_topic, gt_poses=args.gt,
             gt_topic=args.gt_topic, gt_parent=args.gt_parent, gt_child=args.gt_child,
             gt_frame=args.gt_frame, gt_auto=not args.no_auto_gt, model=args.model,
-            preset=args.preset, overrides=parse_overrides(args.set), device=args.device,
+            preset=args.preset, overrides=overrides, device=args.device,
             progress=not args.quiet, path_max_length=args.path_max_length,
             preview_every=args.preview_every, video=not args.no_video, storage=args.storage,
             overwrite=args.overwrite, max_frames=args.max_frames)
@@ -65,6 +68,9 @@ def add_parser(subparsers):
                         'one exists)')
     parser.add_argument('--preset', help="config preset for the authors' best_model.pt "
                         '(authors_kitti)')
+    parser.add_argument('--platform', default='', help='platform preset: car | ground_robot | '
+                        'handheld (the geometric stage, step source and motion prior; '
+                        'tcsfm_ros/core/platform.py); --set keys win over it')
     parser.add_argument('--device', default='auto', help='auto | cpu | cuda | cuda:N')
     parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
                         help='config overrides, e.g. egomotion.iterations=1 scale.mode=fixed')

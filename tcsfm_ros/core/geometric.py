@@ -46,6 +46,13 @@ SOURCE_STANDING = 'standing'                         # the tracks did not move: 
 SOURCE_NETWORK = 'network'
 SOURCE_REFINED = 'refined_network'
 
+#: ``geometry.estimator``: OpenCV's robust estimators of the essential matrix.
+ESTIMATORS = {'magsac': cv2.USAC_MAGSAC, 'ransac': cv2.RANSAC, 'accurate': cv2.USAC_ACCURATE,
+              'lmeds': cv2.LMEDS, 'usac': cv2.USAC_DEFAULT}
+
+#: The tracker detects new corners once this share of ``geometry.corners`` is lost.
+TOP_UP_SHARE = 0.1
+
 #: A prior translation shorter than this (m) has no direction to compare with.
 PRIOR_MIN_STEP = 0.05
 
@@ -94,6 +101,8 @@ class GeometryConfig:
             when the network sees too little ground there).
         max_step_m: the road step's search bracket ends here (m per frame: 5 m is 50 m/s at
             10 Hz).
+        normal_window: the road normal is the median over this many frames' normals turned
+            along the travel (:meth:`tcsfm_ros.core.hybrid.HybridMotion._road_normal`).
         seed_flow: start Lucas-Kanade from the flow the previous frame's motion predicts
             (constant velocity on a pure rotation), which keeps fast, near road texture.
 
@@ -102,10 +111,10 @@ class GeometryConfig:
     mode: str = 'off'
     step: str = 'network'
     image_scale: float = 1.0
-    corners: int = 1000
+    corners: int = 500
     corner_quality: float = 0.01
     corner_spacing_px: float = 8.0
-    window_px: int = 21
+    window_px: int = 15
     levels: int = 3
     round_trip_px: float = 0.5
     estimator: str = 'magsac'
@@ -117,6 +126,7 @@ class GeometryConfig:
     max_prior_direction_deg: float = 30.0
     road_region: str = 'corridor'
     max_step_m: float = 5.0
+    normal_window: int = 15
     seed_flow: bool = True
 
     def __post_init__(self):
@@ -130,10 +140,10 @@ class GeometryConfig:
                 "must be 'network', 'road' or 'triangulated'", self.step)
         require(self.road_region in ('corridor', 'ground'), s, 'road_region',
                 "must be 'corridor' or 'ground'", self.road_region)
-        require(self.estimator in ('magsac', 'ransac'), s, 'estimator',
-                "must be 'magsac' or 'ransac'", self.estimator)
+        require(self.estimator in ESTIMATORS, s, 'estimator',
+                f'must be one of {", ".join(sorted(ESTIMATORS))}', self.estimator)
         for name, low, high in (('corners', 8, 100000), ('window_px', 5, 101), ('levels', 0, 8),
-                                ('min_inliers', 5, 100000)):
+                                ('min_inliers', 5, 100000), ('normal_window', 1, 10000)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool)
                     and low <= value <= high, s, name, f'must be an integer in {low}..{high}',
@@ -240,7 +250,8 @@ class CornerTracker:
         """Return ``keep`` ``[N,1,2]`` topped up with new corners away from it."""
         cfg = self.config
         missing = cfg.corners - len(keep)
-        if missing <= 0:
+        # Detection costs a pass over the whole image: top up only once a tenth is gone.
+        if missing <= 0 or (len(keep) and missing < TOP_UP_SHARE * cfg.corners):
             return keep
         spacing = max(cfg.corner_spacing_px * scale, 1.0)
         mask = np.full(grey.shape, 255, np.uint8)
@@ -267,12 +278,12 @@ class CornerTracker:
 
         """
         cfg = self.config
+        window = (cfg.window_px, cfg.window_px)
         previous, points = self._previous, self._points
         self._previous = grey
         if previous is None or previous.shape != grey.shape or len(points) == 0:
             self._points = self._detect(grey, np.zeros((0, 1, 2), np.float32), scale)
             return np.zeros((0, 2)), np.zeros((0, 2))
-        window = (cfg.window_px, cfg.window_px)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
         flags, guess = 0, None
         if predict is not None:
@@ -281,10 +292,9 @@ class CornerTracker:
         current, status, _ = cv2.calcOpticalFlowPyrLK(
             previous, grey, points, guess, winSize=window, maxLevel=cfg.levels,
             criteria=criteria, flags=flags)
-        back, status_back, _ = cv2.calcOpticalFlowPyrLK(grey, previous, current, points.copy(),
-                                                        winSize=window, maxLevel=cfg.levels,
-                                                        criteria=criteria,
-                                                        flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        back, status_back, _ = cv2.calcOpticalFlowPyrLK(
+            grey, previous, current, points.copy(), winSize=window, maxLevel=cfg.levels,
+            criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         height, width = grey.shape
         inside = ((current[:, 0, 0] >= 0) & (current[:, 0, 0] <= width - 1)
                   & (current[:, 0, 1] >= 0) & (current[:, 0, 1] <= height - 1))
@@ -371,7 +381,7 @@ class GeometricStage:
         if motion_px < cfg.standing_px:
             return GeometricMotion(SOURCE_STANDING, 'low_parallax', rotation=np.eye(3),
                                    direction=np.zeros(3), tracks=tracks, motion_px=motion_px)
-        method = cv2.USAC_MAGSAC if cfg.estimator == 'magsac' else cv2.RANSAC
+        method = ESTIMATORS[cfg.estimator]
         essential, mask = cv2.findEssentialMat(previous_px, current_px, k, method=method,
                                                prob=0.999, threshold=cfg.threshold_px * scale)
         if essential is None or mask is None or essential.shape[0] < 3:

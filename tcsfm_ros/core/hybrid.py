@@ -22,8 +22,10 @@ the road's normal comes from the mounting (``camera.base_T_camera_*``: minus the
 in the camera frame). numpy float64, metres, radians unless a name says ``_deg``.
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
+import time
 from typing import Dict, Optional
 
 import cv2
@@ -32,7 +34,7 @@ import numpy as np
 from tcsfm_ros.core.geometric import (GeometricMotion, GeometricStage, GeometryConfig,
                                       grey_image, SOURCE_GEOMETRY, SOURCE_GEOMETRY_ROTATION,
                                       SOURCE_NETWORK, SOURCE_REFINED, SOURCE_STANDING)
-from tcsfm_ros.core.road_step import normal_along_travel, road_step
+from tcsfm_ros.core.road_step import direction_along_road, normal_along_travel, road_step
 
 #: ``Estimate.step_source`` values.
 STEP_SOURCES = ('network', 'road', 'triangulated', 'previous', 'standing', 'first_frame')
@@ -61,7 +63,8 @@ class HybridFields:
         geometry_fallback: why the geometry was not used, or '' (``geometric.FALLBACKS``).
         geometry_tracks: tracked correspondences; ``geometry_inliers``: essential inliers.
         geometry_parallax_px: median rotation-compensated track motion (input px; NaN).
-        road_pitch_deg: the road normal's pitch correction (deg; NaN unless ``road``).
+        road_pitch_deg: the angle (deg) between the road normal in use and the mounting's
+            (NaN unless ``road``).
         road_region: ``ground`` (the network's ground in the corridor), ``corridor`` or ''.
 
     """
@@ -148,6 +151,7 @@ class HybridMotion:
             self.stage.reset()
         self._previous_grey: Optional[np.ndarray] = None
         self._previous_step_m: Optional[float] = None
+        self._normals = deque(maxlen=self.config.normal_window)
 
     def _corridor_of(self, k_input: np.ndarray, width: int, height: int) -> np.ndarray:
         key = (tuple(np.round(k_input, 6).reshape(-1)), width, height)
@@ -169,7 +173,7 @@ class HybridMotion:
     def motion(self, image: Optional[np.ndarray], k_input: np.ndarray,
                network_camera_T_previous: np.ndarray, scale: float, scale_source: str,
                refined: bool, depth_m: Optional[np.ndarray], k_network: np.ndarray,
-               ground_mask: Optional[np.ndarray]):
+               ground_mask: Optional[np.ndarray], timings: Optional[Dict[str, float]] = None):
         """Return ``(camera_T_previous [4,4] m, HybridFields)`` of a frame after the first.
 
         Args:
@@ -182,6 +186,8 @@ class HybridMotion:
             depth_m: ``[h,w]`` the current frame's metric depth at network resolution
                 (``triangulated``); ``k_network`` ``[3,3]`` the network-resolution intrinsics.
             ground_mask: ``[h,w]`` bool, the network's ground pixels (``road``; None if unknown).
+            timings: when given, ``geometry_tracking`` (corners, essential matrix) and
+                ``road_step`` (ms) are added to it.
 
         """
         network = np.asarray(network_camera_T_previous, np.float64).copy()
@@ -190,8 +196,11 @@ class HybridMotion:
         fields = HybridFields(rotation_source=network_source, direction_source=network_source)
         grey = grey_image(image) if image is not None and self.needs_images else None
         geometric = None
+        timings = {} if timings is None else timings
         if self.stage is not None:
+            start = time.perf_counter()
             geometric = self.stage.estimate(grey, k_input, network)
+            timings['geometry_tracking'] = 1e3 * (time.perf_counter() - start)
             fields.geometry_fallback = geometric.fallback
             fields.geometry_tracks, fields.geometry_inliers = (geometric.tracks,
                                                                geometric.inliers)
@@ -210,9 +219,12 @@ class HybridMotion:
             if geometric.source == SOURCE_GEOMETRY:
                 direction = geometric.direction
                 fields.direction_source = SOURCE_GEOMETRY
+        start = time.perf_counter()
         step, fields.step_source = self._step(grey, k_input, rotation, direction, network_step,
                                               scale_source, geometric, depth_m, k_network,
                                               ground_mask, fields)
+        timings['road_step' if self.config.step == 'road' else 'step'] = 1e3 * (
+            time.perf_counter() - start)
         out = np.eye(4)
         out[:3, :3], out[:3, 3] = rotation, step * direction
         self._advance(grey, step)
@@ -243,6 +255,23 @@ class HybridMotion:
             return network_step, 'network'
         return self._previous_step_m, 'previous'
 
+    def _road_normal(self, rotation, direction, direction_source) -> np.ndarray:
+        """Return ``[3]`` the road normal: the mounting's turned along the travel, filtered.
+
+        Each frame whose direction is the geometry's turns the mounting's normal to be
+        perpendicular to the travel (:func:`normal_along_travel`); the normal used is the
+        component-wise median of the last ``geometry.normal_window`` of those (a direction
+        off by 1 deg in one frame would pitch the road by as much; the mounting changes
+        slowly), the mounting's own before the first.
+        """
+        if direction_source == SOURCE_GEOMETRY:
+            self._normals.append(normal_along_travel(
+                self.normal, rotation, direction, math.radians(MAX_NORMAL_CORRECTION_DEG)))
+        if not self._normals:
+            return self.normal
+        normal = np.median(np.array(self._normals), axis=0)
+        return normal / np.linalg.norm(normal)
+
     def _road(self, grey, k_input, k_network, rotation, direction, ground_mask,
               fields) -> Optional[float]:
         height, width = grey.shape
@@ -253,20 +282,18 @@ class HybridMotion:
                                                       width, height)
             if ground.sum() >= MIN_GROUND_SHARE * corridor.sum():
                 region, road = 'ground', ground
-        normal = normal_along_travel(self.normal, rotation, direction,
-                                     math.radians(MAX_NORMAL_CORRECTION_DEG))
+        normal = self._road_normal(rotation, direction, fields.direction_source)
         fields.road_region = region
-        fields.road_pitch_deg = math.degrees(math.atan2(
-            float(np.cross(self.normal, normal) @ np.cross(self.normal, [0.0, 0.0, 1.0])
-                  / max(np.linalg.norm(np.cross(self.normal, [0.0, 0.0, 1.0])), 1e-12)),
-            float(self.normal @ normal)))
+        fields.road_pitch_deg = math.degrees(math.acos(min(1.0, float(self.normal @ normal))))
         brackets = [(0.0, self.config.max_step_m)]
         if self._previous_step_m:  # speed changes slowly: search near the last step first
             previous = self._previous_step_m
             brackets.insert(0, (max(0.0, previous - max(0.3, 0.3 * previous)),
                                 min(self.config.max_step_m, previous + max(0.3, 0.3 * previous))))
+        # The road's own direction: the filtered normal, the travel along it (road_step.py).
+        along = direction_along_road(normal, rotation, direction)
         for bracket in brackets:
-            found = road_step(self._previous_grey, grey, road, k_input, rotation, direction,
+            found = road_step(self._previous_grey, grey, road, k_input, rotation, along,
                               normal, self.camera_height_m, bracket)
             if found.valid:
                 return found.length_m

@@ -34,6 +34,9 @@ import numpy as np
 
 #: The golden ratio's conjugate, the bracket shrink factor of golden-section search.
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+#: The blurred cost is sampled at this many steps across the bracket before the search: it has
+#: more than one basin on a long bracket (the road's texture repeats; 0.1 m apart on 5 m).
+SCAN_SAMPLES = 51
 
 
 @dataclass
@@ -154,14 +157,33 @@ def normal_along_travel(normal: np.ndarray, camera_R_previous: np.ndarray,
     return turned if angle <= max_correction_rad else normal
 
 
+def direction_along_road(normal: np.ndarray, camera_R_previous: np.ndarray,
+                         direction: np.ndarray) -> np.ndarray:
+    """Return ``[3]`` the unit direction (camera_t_previous) of a travel along the road.
+
+    The travel ``-R^T t`` (previous frame) loses its component along the road ``normal``
+    ``[3]``: a vehicle does not leave its road, and a direction a degree off in pitch would
+    otherwise move the road like a change of the step length (the inverse of
+    :func:`normal_along_travel`). Returned unchanged when the travel is along the normal.
+    """
+    rotation = np.asarray(camera_R_previous, np.float64)
+    travel = -rotation.T @ np.asarray(direction, np.float64)
+    level = travel - float(travel @ normal) * np.asarray(normal, np.float64)
+    norm = float(np.linalg.norm(level))
+    if norm <= 1e-9:
+        return np.asarray(direction, np.float64)
+    return -rotation @ (level / norm)
+
+
 def road_step(previous_grey: np.ndarray, current_grey: np.ndarray, road_mask: np.ndarray,
               k: np.ndarray, camera_R_previous: np.ndarray, direction: np.ndarray,
               normal: np.ndarray, height_m: float, bracket_m: Tuple[float, float],
-              min_pixels: int = 500, lattice_px: int = 2, huber: float = 8.0) -> RoadStep:
+              min_pixels: int = 500, lattice_px: int = 3, huber: float = 8.0) -> RoadStep:
     """Return the :class:`RoadStep` between two undistorted grey frames (module docstring).
 
-    Golden-section search of the step on ``bracket_m`` on a blurred pair (a wide basin), then
-    on the sharp pair around that minimum.
+    Golden-section search of the step on a blurred pair (a wide basin) around the best of
+    :data:`SCAN_SAMPLES` samples across ``bracket_m``, then on the sharp pair around that
+    minimum.
 
     Args:
         previous_grey, current_grey: ``[H,W]`` uint8 at the input resolution.
@@ -196,6 +218,11 @@ def road_step(previous_grey: np.ndarray, current_grey: np.ndarray, road_mask: np
         current = cv2.GaussianBlur(current_grey, (0, 0), sigma).astype(np.float32)
         cost = _RoadCost(previous, current, pixels, k, camera_R_previous, direction,
                          np.asarray(normal, np.float64), height_m, huber)
+        if sigma == 2.0:  # golden-section search in the basin of the scan's best sample
+            samples = np.linspace(low, high, SCAN_SAMPLES)
+            best = int(np.argmin([cost(float(value)) for value in samples]))
+            low = float(samples[max(best - 1, 0)])
+            high = float(samples[min(best + 1, SCAN_SAMPLES - 1)])
         length, cost_value = golden_section(cost, low, high, tolerance)
         span = 10.0 * tolerance
         low = max(float(bracket_m[0]), length - span)

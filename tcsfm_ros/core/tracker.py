@@ -384,7 +384,7 @@ class Tracker:
                     frame.image_input, frame.k_input, camera_T_previous, scale, scale_source,
                     bool(refined.get('refine_applied')),
                     (depth[0, 0] * scale).double().cpu().numpy(),
-                    frame.k[0].double().cpu().numpy(), ground_mask)
+                    frame.k[0].double().cpu().numpy(), ground_mask, timings)
                 hybrid = fields.as_dict()
                 timings['geometry'] = 1e3 * (time.perf_counter() - start)
             previous_T_camera = se3.inverse(torch.from_numpy(camera_T_previous)).numpy()
