@@ -27,7 +27,7 @@ def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.core.config import ConfigError
     from tcsfm_ros.evaluation.protocol import EvalError, run
-    from tcsfm_ros.core.platform import platform_overrides
+    from tcsfm_ros.core.platforms import platform_overrides
     from tcsfm_ros.replay import ReplayError
     try:
         # --platform under --set (a key the user names wins), recorded as the --set it is.
@@ -84,7 +84,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
                         help='further config overrides for every mode (e.g. pft.epochs=10)')
     parser.add_argument('--platform', default='', help='platform preset for every mode: car | '
-                        'ground_robot | handheld (tcsfm_ros/core/platform.py); --set keys win')
+                        'ground_robot | handheld (tcsfm_ros/core/platforms.py); --set keys win')
     parser.add_argument('--device', default='cpu', help='auto | cpu | cuda | cuda:N '
                         '(default cpu)')
     parser.add_argument('--threads', type=int, default=0,

@@ -11,7 +11,7 @@ import sys
 def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.core.config import ConfigError
-    from tcsfm_ros.core.platform import platform_overrides
+    from tcsfm_ros.core.platforms import platform_overrides
     from tcsfm_ros.data.bags import BagError
     from tcsfm_ros.replay import parse_overrides, replay, ReplayError, ReplaySettings
     try:
@@ -70,7 +70,7 @@ def add_parser(subparsers):
                         '(authors_kitti)')
     parser.add_argument('--platform', default='', help='platform preset: car | ground_robot | '
                         'handheld (the geometric stage, step source and motion prior; '
-                        'tcsfm_ros/core/platform.py); --set keys win over it')
+                        'tcsfm_ros/core/platforms.py); --set keys win over it')
     parser.add_argument('--device', default='auto', help='auto | cpu | cuda | cuda:N')
     parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
                         help='config overrides, e.g. egomotion.iterations=1 scale.mode=fixed')
