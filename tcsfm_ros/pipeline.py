@@ -20,8 +20,8 @@ cannot drift apart. Per frame:
    (restarts on a stamp going back, a gap or a camera change, the pose re-anchored so it stays
    continuous, the non-finite and failure guards);
 4. one :class:`Output` record per frame: status and why, and for a tracked frame the pose
-   ``odom_T_base``, its covariance, the twist, REP-118 depth with its intrinsics and the
-   bounded path.
+   ``odom_T_base``, its covariance (from the residual and the sources of the motion), the
+   twist, REP-118 depth with its intrinsics and the bounded path.
 
 With ``egomotion.window: centred`` a frame is finished when the next one arrives: the output of
 a push then describes the previous frame (:attr:`Output.stamp_ns` is its stamp, and its camera
@@ -36,8 +36,9 @@ import cv2
 import numpy as np
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.core.session import (FAILED, LOST_QUALITY, NON_FINITE, pose_covariance,
-                                    REJECTED, SKIPPED, Step, TRACKED, TrackingSession)
+from tcsfm_ros.core.session import (COVARIANCE_FIELDS, FAILED, LOST_QUALITY, NON_FINITE,
+                                    pose_covariance, REJECTED, SKIPPED, Step, TRACKED,
+                                    TrackingSession)
 from tcsfm_ros.core.tracker import Estimate, Tracker
 from tcsfm_ros.data.images import decode_image, mono16_to_mono8
 from tcsfm_ros.data.undistort import camera_key, CameraCache, Undistorter  # noqa: F401
@@ -112,8 +113,9 @@ class Output:
         frame: the :class:`Frame` described (its image, the camera it was captured with and
             its tag); None where the pipeline no longer holds it.
         odom_T_base: ``[4,4]`` float64 pose of the base in ``odom`` (m), tracked only.
-        covariance: ``[36]`` row-major 6x6 pose covariance (m^2, rad^2), finite and non-zero;
-            also used for the twist.
+        covariance: ``[36]`` row-major 6x6 pose covariance (m^2, rad^2), finite and non-zero,
+            from the residual and the motion's sources
+            (:func:`~tcsfm_ros.core.session.pose_covariance`); also used for the twist.
         lost: the residual is above ``lost_quality`` (or unknown).
         linear: ``[3]`` m/s, the base's velocity in the base frame (zero after a (re)start).
         angular: ``[3]`` rad/s, the base's angular velocity in the base frame.
@@ -298,7 +300,9 @@ class FramePipeline:
     def _fill(self, output: Output, step: Step) -> None:
         estimate = step.estimate
         output.odom_T_base = step.odom_T_base
-        output.covariance, output.lost = pose_covariance(estimate.quality, self.lost_quality)
+        output.covariance, output.lost = pose_covariance(
+            estimate.quality, self.lost_quality,
+            **{name: getattr(estimate, name) for name in COVARIANCE_FIELDS})
         output.linear, output.angular = twist(step.previous_odom_T_base, step.odom_T_base,
                                               step.dt_s)
         depth, intrinsics = estimate.depth, estimate.intrinsics

@@ -176,21 +176,91 @@ LOST_QUALITY = 0.3
 BASE_POSITION_VARIANCE = 1e-4
 BASE_ROTATION_VARIANCE = 1e-5
 LOST_VARIANCE = 1e3
+# The factors of the motion's sources (pose_covariance): the network's motion is 1.
+#: A geometric rotation from this many essential-matrix inliers counts like the network's.
+REFERENCE_INLIERS = 100
+#: ... and a geometric direction from them with this median parallax (input px).
+REFERENCE_PARALLAX_PX = 2.0
+#: Every geometric factor is clamped to this range (finite, non-zero).
+MIN_SOURCE_FACTOR, MAX_SOURCE_FACTOR = 0.05, 10.0
+#: The network's rotation or direction where the geometric stage fell back to it.
+FALLBACK_FACTOR = 4.0
+#: A standing camera (the tracks did not move): zero motion, small but finite variance.
+STANDING_FACTOR = 0.01
+#: The previous frame's step length (no step found and no metric scale yet).
+PREVIOUS_STEP_FACTOR = 10.0
+#: The Estimate fields :func:`pose_covariance` reads besides the quality (its keywords).
+COVARIANCE_FIELDS = ('rotation_source', 'direction_source', 'step_source', 'geometry_fallback',
+                     'geometry_inliers', 'geometry_parallax_px')
 
 
-def pose_covariance(quality: float, lost_quality: float = LOST_QUALITY):
+def _clamp(value: float) -> float:
+    if not math.isfinite(value):
+        return MAX_SOURCE_FACTOR
+    return min(max(value, MIN_SOURCE_FACTOR), MAX_SOURCE_FACTOR)
+
+
+def _network_factor(geometry_fallback: str) -> float:
+    # The first frame after a (re)start has no geometry to fall back from.
+    fell_back = bool(geometry_fallback) and geometry_fallback != 'first_frame'
+    return FALLBACK_FACTOR if fell_back else 1.0
+
+
+def pose_covariance(quality: float, lost_quality: float = LOST_QUALITY,
+                    rotation_source: str = 'network', direction_source: str = 'network',
+                    step_source: str = 'network', geometry_fallback: str = '',
+                    geometry_inliers: int = 0, geometry_parallax_px: float = float('nan')):
     """Return the 6x6 pose covariance (row-major, 36 values) and whether tracking is lost.
 
-    Finite and non-zero always; it grows with the square of the photometric residual
-    (``1 + (quality / (0.1 lost_quality))^2``) and is large (but finite) when the residual is
-    above ``lost_quality`` or unknown. The frame pipeline reports it for the node and replay.
+    The diagonal, per frame: position (x, y, z) in m^2, rotation (about x, y, z) in rad^2::
+
+        var_position = BASE_POSITION_VARIANCE * g * (f_direction + f_step) / 2
+        var_rotation = BASE_ROTATION_VARIANCE * g * f_rotation
+        g = 1 + (quality / (0.1 lost_quality))^2      (the photometric residual)
+
+    and ``LOST_VARIANCE`` everywhere when the residual is above ``lost_quality`` or unknown
+    (NaN: the first frame). The source factors (the Estimate's fields of the same names;
+    ``N = max(geometry_inliers, 1)``, ``p = geometry_parallax_px``; ``clamp`` to
+    [MIN_SOURCE_FACTOR, MAX_SOURCE_FACTOR], a non-finite value to the maximum):
+
+    * ``f_rotation``: ``geometry`` or ``geometry_rotation_only``: ``clamp(REFERENCE_INLIERS /
+      N)`` (500 inliers 0.2, 30 inliers 3.3); ``standing``: STANDING_FACTOR; the network's
+      (``network``, ``refined_network``): 1, or FALLBACK_FACTOR when ``geometry_fallback``
+      says the geometric stage fell back to it (any reason but ``first_frame``);
+    * ``f_direction``: ``geometry``: ``clamp(REFERENCE_INLIERS / N * (REFERENCE_PARALLAX_PX /
+      p)^2)`` (direction error ~ noise / (sqrt(N) parallax)); ``standing`` and the network's
+      as for the rotation;
+    * ``f_step``: ``previous``: PREVIOUS_STEP_FACTOR; ``standing``: STANDING_FACTOR; any
+      other (``network``, ``road``, ``triangulated``, ``first_frame``): 1.
+
+    With ``geometry.mode: off`` every factor is 1: the covariance of the residual alone.
+    Finite and non-zero always. The frame pipeline reports it for the node and replay.
     """
     lost = not math.isfinite(quality) or quality > lost_quality
     if lost:
         diagonal = [LOST_VARIANCE] * 6
     else:
         growth = 1.0 + (quality / (0.1 * lost_quality)) ** 2
-        diagonal = [BASE_POSITION_VARIANCE * growth] * 3 + [BASE_ROTATION_VARIANCE * growth] * 3
+        inliers = max(int(geometry_inliers), 1)
+        if rotation_source in ('geometry', 'geometry_rotation_only'):
+            f_rotation = _clamp(REFERENCE_INLIERS / inliers)
+        elif rotation_source == 'standing':
+            f_rotation = STANDING_FACTOR
+        else:
+            f_rotation = _network_factor(geometry_fallback)
+        if direction_source == 'geometry':
+            parallax = geometry_parallax_px
+            f_direction = _clamp(REFERENCE_INLIERS / inliers
+                                 * (REFERENCE_PARALLAX_PX / parallax) ** 2
+                                 if math.isfinite(parallax) and parallax > 0 else math.inf)
+        elif direction_source == 'standing':
+            f_direction = STANDING_FACTOR
+        else:
+            f_direction = _network_factor(geometry_fallback)
+        f_step = {'previous': PREVIOUS_STEP_FACTOR, 'standing': STANDING_FACTOR}.get(
+            step_source, 1.0)
+        diagonal = ([BASE_POSITION_VARIANCE * growth * (f_direction + f_step) / 2] * 3
+                    + [BASE_ROTATION_VARIANCE * growth * f_rotation] * 3)
     covariance = np.zeros(36)
     covariance[::7] = diagonal  # the diagonal of the row-major 6x6
     return covariance, lost
