@@ -44,6 +44,32 @@ def _accuracy_lines(metrics: Dict[str, Any]) -> List[str]:
                     'least-squares scale (KITTI mono protocol); `sim3`: Umeyama Sim(3).', '']
 
 
+def _counts(counts: Dict[str, int]) -> str:
+    return ', '.join(f'{name} {count}' for name, count in counts.items()) or 'none'
+
+
+def _sources_lines(metrics: Dict[str, Any]) -> List[str]:
+    """Return the ``## Motion sources`` section (none where the records have no sources)."""
+    if not metrics.get('rotation_sources'):
+        return []
+    geometry = metrics.get('config', {}).get('geometry', {})
+    lines = ['## Motion sources', '',
+             "The source of each tracked frame's scale, rotation, translation direction and "
+             f'step length (`geometry.mode: {geometry.get("mode", "?")}`, `geometry.step: '
+             f'{geometry.get("step", "?")}`), and why the geometric stage fell back.', '',
+             '| part | tracked frames per source |', '|---|---|']
+    for label, key in (('scale', 'scale_sources'), ('rotation', 'rotation_sources'),
+                       ('translation direction', 'direction_sources'),
+                       ('step length', 'step_sources'),
+                       ('geometry fallbacks', 'geometry_fallbacks')):
+        lines.append(f'| {label} | {_counts(metrics.get(key, {}))} |')
+    median = metrics.get('geometry_inliers_median')
+    if median is not None:
+        lines += ['', f'Essential-matrix inliers: median {_fmt(median, 4)} over the '
+                  f'{metrics["geometry_frames"]} frames that estimated one.']
+    return lines + ['']
+
+
 def report_text(metrics: Dict[str, Any], previews: int, title: str, out: Path) -> str:
     """Return ``report.md`` for ``metrics`` (``metrics.json``'s content) of the folder ``out``."""
     lines = [f'# {title}', '',
@@ -68,6 +94,7 @@ def report_text(metrics: Dict[str, Any], previews: int, title: str, out: Path) -
         lines += ['Restarts (pose re-anchored, continuous): ' + ', '.join(
             f'frame {r["index"]} ({r["reason"]})' for r in metrics['restarts']), '']
     lines += _accuracy_lines(metrics)
+    lines += _sources_lines(metrics)
     lines += ['## Timings (ms per frame)', '', '| stage | mean | median | max |',
               '|---|---|---|---|']
     for stage, s in metrics['timings_ms'].items():

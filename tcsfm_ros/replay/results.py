@@ -12,6 +12,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from tcsfm_ros.core.config import Config
+from tcsfm_ros.core.sources import SOURCE_FIELDS, sources_summary
 from tcsfm_ros.evaluation import kitti_odometry
 from tcsfm_ros.evaluation.jsonsafe import json_safe
 from tcsfm_ros.evaluation.trajectory import write_kitti, write_tum
@@ -23,7 +24,11 @@ from tcsfm_ros.replay.settings import OUTPUT_FILES  # noqa: F401 - one name for 
 
 @dataclass
 class FrameRecord:
-    """One image message: tracked (with its pose) or a gap (with the reason)."""
+    """One image message: tracked (with its pose) or a gap (with the reason).
+
+    The source fields are the Estimate's (:mod:`tcsfm_ros.core.sources`); '' where unknown
+    (a gap, or ``tcsfm demo``, which sees only what the node published).
+    """
 
     index: int
     stamp_ns: int
@@ -34,6 +39,13 @@ class FrameRecord:
     scale: float = float('nan')
     scale_source: str = ''
     quality: float = float('nan')
+    rotation_source: str = ''
+    direction_source: str = ''
+    step_source: str = ''
+    geometry_fallback: str = ''
+    geometry_tracks: int = 0
+    geometry_inliers: int = 0
+    geometry_parallax_px: float = float('nan')
 
 
 @dataclass
@@ -110,15 +122,18 @@ def _write_trajectories(out: Path, records: List[FrameRecord], poses: np.ndarray
     camera = np.linalg.inv(base_T_camera) @ poses @ base_T_camera if tracked else poses
     write_kitti(out / 'camera.kitti.txt', camera)
     with open(out / 'frames.csv', 'w', encoding='utf-8') as handle:
-        handle.write('index,stamp_ns,status,row,reason\n')
+        handle.write('index,stamp_ns,status,row,reason,' + ','.join(SOURCE_FIELDS)
+                     + ',geometry_inliers\n')
         row = 0
         for record in records:
-            position = ''
+            position, inliers = '', ''
             if record.status == 'tracked':
                 position, row = str(row), row + 1
+                inliers = str(record.geometry_inliers)
             reason = record.reason.replace('"', "'")
+            sources = ','.join(getattr(record, name) for name in SOURCE_FIELDS)
             handle.write(f'{record.index},{record.stamp_ns},{record.status},{position},'
-                         f'"{reason}"\n')
+                         f'"{reason}",{sources},{inliers}\n')
     return [out / n for n in ('odom_T_base.kitti.txt', 'odom_T_base.tum.txt',
                               'camera.kitti.txt', 'frames.csv')]
 
@@ -144,6 +159,9 @@ def _base_metrics(out: Path, records: List[FrameRecord], info: RunInfo) -> Dict[
             'base_T_camera_rpy': list(config.camera.base_T_camera_rpy)},
         'scale_sources': {s: sum(r.scale_source == s for r in tracked)
                           for s in sorted({r.scale_source for r in tracked})},
+        # rotation_sources, direction_sources, step_sources, geometry_fallbacks (counts of
+        # the tracked frames), geometry_inliers_median and geometry_frames.
+        **sources_summary(tracked),
         'config': config.to_dict(),
         'output_bag': {'path': str(out / 'bag'), 'topics': dict(info.bag_topics)},
     }

@@ -7,6 +7,7 @@ import shutil
 import time
 from typing import Any, Dict, List, Optional
 
+from tcsfm_ros.core.sources import SOURCE_FIELDS
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, FrameError
 from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
@@ -144,6 +145,9 @@ class _Feed:
         record.timings_ms = dict(estimate.timings_ms)
         record.scale, record.scale_source = estimate.scale, estimate.scale_source
         record.quality = estimate.quality
+        for name in SOURCE_FIELDS + ('geometry_tracks', 'geometry_inliers',
+                                     'geometry_parallax_px'):
+            setattr(record, name, getattr(estimate, name))
         self.writer.write(output, frame_id)
 
     def close(self) -> None:

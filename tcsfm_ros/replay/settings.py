@@ -29,12 +29,15 @@ OUTPUT_FILES = {
     'odom_T_base.tum.txt': 'the same with stamps (s): stamp tx ty tz qx qy qz qw',
     'camera.kitti.txt': 'camera poses relative to the first tracked camera pose (KITTI '
                         'poses/NN.txt convention)',
-    'frames.csv': 'one row per image message: index, stamp, status (tracked | gap), reason',
+    'frames.csv': 'one row per image message: index, stamp, status (tracked | gap), reason, '
+                  "and the sources of a tracked frame's rotation, direction and step, the "
+                  'geometric fallback and inliers',
     'bag/': 'ROS 2 bag (MCAP): /odom, /path, /depth/image, /depth/camera_info, /tf, /clock',
     'depth/': 'colour-mapped inverse-depth PNGs (every preview_every-th tracked frame)',
     'depth.mp4': 'input image over its depth, every tracked frame (mp4v)',
     'trajectory.png': 'top-down (x forward, y left) trajectory, with ground truth if given',
-    'metrics.json': 'ATE, t_err/r_err, RPE (raw, scale- and Sim3-aligned), gaps, timings',
+    'metrics.json': 'ATE, t_err/r_err, RPE (raw, scale- and Sim3-aligned), gaps, timings, '
+                    'frames per source of the scale, rotation, direction and step, fallbacks',
     'report.md': 'the same, for people',
 }
 
