@@ -3,13 +3,15 @@
 No ROS. :func:`track_sequence` runs :class:`~tcsfm_ros.core.tracker.Tracker` over every frame
 of a sequence and returns ``world_T_camera`` ``[N,4,4]`` (metres; the camera's optical frame at
 frame i in the optical frame of frame 0, KITTI's ground-truth convention), the metric depth of
-every frame, scales and per-stage timings. :func:`evaluation_config` is the config it runs.
+every frame, scales, the sources of every frame's motion and per-stage timings.
+:func:`evaluation_config` is the config it runs.
 """
 
 
 from dataclasses import dataclass, field
 from pathlib import Path
 import time
+from types import SimpleNamespace
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -18,10 +20,14 @@ from torch import nn
 from tcsfm_ros.core.checkpoint import Checkpoint, load_checkpoint
 from tcsfm_ros.core.config import Config
 from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.sources import SOURCE_FIELDS, sources_summary
 from tcsfm_ros.core.tracker import Tracker
 
 
 NOMINAL_PERIOD_NS = 100_000_000
+#: The per-frame source fields of :class:`TrackedSequence` (sliced by ``head``).
+_PER_FRAME_SOURCES = ('rotation_sources', 'direction_sources', 'step_sources',
+                      'geometry_fallbacks', 'geometry_tracks', 'geometry_inliers')
 
 Networks = Tuple[nn.Module, nn.Module]
 ModelLike = Union[str, Path, Checkpoint, Tuple[Config, Networks]]
@@ -48,6 +54,13 @@ class TrackedSequence:
             run for a frame, e.g. ``egomotion`` on frame 0, ``pft`` without PFT).
         wall_s: wall time of the whole run (loading the images included).
         config: the config the tracker ran with.
+        rotation_sources, direction_sources, step_sources: per frame, where its rotation,
+            translation direction and step length came from (the Estimate's
+            ``rotation_source``, ...; ``geometry``, ``network``, ``road``, ...).
+        geometry_fallbacks: per frame, why the geometric stage fell back ('' when it was
+            used or is off).
+        geometry_tracks, geometry_inliers: ``[N]`` int tracked corners and essential-matrix
+            inliers (0 with ``geometry.mode: off``).
 
     """
 
@@ -61,6 +74,12 @@ class TrackedSequence:
     timings_ms: Dict[str, np.ndarray]
     wall_s: float
     config: Config = field(repr=False)
+    rotation_sources: List[str] = field(default_factory=list)
+    direction_sources: List[str] = field(default_factory=list)
+    step_sources: List[str] = field(default_factory=list)
+    geometry_fallbacks: List[str] = field(default_factory=list)
+    geometry_tracks: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    geometry_inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         """Return the number of frames."""
@@ -81,7 +100,8 @@ class TrackedSequence:
             self.intrinsics, self.stamps_ns[:count], self.scales[:count],
             self.scale_sources[:count], self.quality[:count],
             {k: v[:count] for k, v in self.timings_ms.items()},
-            self.wall_s * count / len(self), self.config)
+            self.wall_s * count / len(self), self.config,
+            **{name: getattr(self, name)[:count] for name in _PER_FRAME_SOURCES})
 
     def timing_summary(self) -> Dict[str, float]:
         """Return ``{stage: mean ms over the frames it ran on}``, plus ``total`` (ms per frame).
@@ -105,6 +125,24 @@ class TrackedSequence:
         for source in self.scale_sources:
             counts[source] = counts.get(source, 0) + 1
         return counts
+
+    def source_frames(self) -> List[SimpleNamespace]:
+        """Return one Estimate-like record of the source fields per frame (for pooling)."""
+        return [SimpleNamespace(**dict(zip(SOURCE_FIELDS, values)), geometry_tracks=int(tracks),
+                                geometry_inliers=int(inliers))
+                for *values, tracks, inliers in zip(
+                    self.rotation_sources, self.direction_sources, self.step_sources,
+                    self.geometry_fallbacks, self.geometry_tracks, self.geometry_inliers)]
+
+    def source_counts(self) -> Dict[str, Any]:
+        """Return the frames per rotation, direction and step source and per fallback.
+
+        :func:`tcsfm_ros.core.sources.sources_summary`: ``{'rotation_sources': {'geometry':
+        40, ...}, 'direction_sources': ..., 'step_sources': ..., 'geometry_fallbacks': ...,
+        'geometry_inliers_median': ..., 'geometry_frames': ...}`` (an empty value, a
+        fallback of '', is not counted).
+        """
+        return sources_summary(self.source_frames())
 
 
 def evaluation_config(checkpoint_config: Config,
@@ -261,4 +299,9 @@ def _tracked_sequence(estimates, wall: float, keep_depth: bool,
         scales=np.array([e.scale for e in estimates]),
         scale_sources=[e.scale_source for e in estimates],
         quality=np.array([e.quality for e in estimates]), timings_ms=timings, wall_s=wall,
-        config=config)
+        config=config, rotation_sources=[e.rotation_source for e in estimates],
+        direction_sources=[e.direction_source for e in estimates],
+        step_sources=[e.step_source for e in estimates],
+        geometry_fallbacks=[e.geometry_fallback for e in estimates],
+        geometry_tracks=np.array([e.geometry_tracks for e in estimates], dtype=np.int64),
+        geometry_inliers=np.array([e.geometry_inliers for e in estimates], dtype=np.int64))

@@ -5,7 +5,8 @@ from pathlib import Path
 from tcsfm_ros.evaluation.protocol.scoring import CV_LABEL
 from tcsfm_ros.evaluation.protocol.tables import (budget_table, fmt, lengths_text, lidar_table,
                                                   odometry_table, per_sequence_table,
-                                                  row_band_table, subset_text, timing_table)
+                                                  row_band_table, sources_table, subset_text,
+                                                  timing_table)
 
 
 def write_report(result, out: Path):
@@ -103,6 +104,12 @@ def _dataset_section(result, title, data, depth_columns, depth_note):
         section += [''] + odometry_table(entry, depth_columns) + ['']
         if len(data['sequences']) > 1:
             section += ['Per sequence:', ''] + per_sequence_table(entry) + ['']
+        sources = sources_table(entry)
+        if sources:
+            section += ['Motion sources: frames per source of the rotation, the translation '
+                        'direction and the step length, and per reason the geometric stage '
+                        'fell back (`geometry.*`; all sequences pooled; median inliers over '
+                        'the frames that estimated an essential matrix).', ''] + sources + ['']
         budget = budget_table(entry)  # only the full set's rows carry a budget
         if budget:
             section += ['Error budget: t_err % raw / r_err °/100 m of the same runs with '

@@ -39,7 +39,23 @@ def _run_record(tracked):
     return {'timing_ms': tracked.timing_summary(), 'frames': len(tracked),
             'wall_s': tracked.wall_s, 'scale_sources': tracked.scale_source_counts(),
             'scale_median': float(_median(tracked.scales)),
-            'quality_median': float(_median(tracked.quality))}
+            'quality_median': float(_median(tracked.quality)),
+            # rotation_sources, direction_sources, step_sources, geometry_fallbacks, ...
+            **tracked.source_counts()}
+
+
+def pooled_sources(runs, counts):
+    """Return the source counts of every sequence's first ``counts[name]`` frames, pooled.
+
+    ``runs`` maps a sequence name to its :class:`~tcsfm_ros.evaluation.runner.TrackedSequence`;
+    the result is :func:`tcsfm_ros.core.sources.sources_summary` of all those frames (the
+    median inliers over all of them) plus ``scale_sources``.
+    """
+    from tcsfm_ros.core.sources import count_values, sources_summary
+    heads = [tracked.head(counts[name]) for name, tracked in runs.items()]
+    summary = sources_summary([f for head in heads for f in head.source_frames()])
+    summary['scale_sources'] = count_values(s for head in heads for s in head.scale_sources)
+    return summary
 
 
 def _median(values):
@@ -98,16 +114,19 @@ def evaluate_trajectories(name, sequences, gt_depths, models, modes, args, say):
     for mode in modes:
         limit = pft_limit if mode.pft else None
         targets = ['subset'] if (mode.pft and 'subset' in sets) else list(sets)
-        poses, depths, runs = {}, {}, {}
+        poses, depths, runs, trackeds = {}, {}, {}, {}
         for seq_name, seq in sequences:
             say(f'  [{name} {seq_name}]')
             tracked = track_mode(models, mode, seq, args, limit, say)
             poses[seq_name] = tracked.world_T_camera
             depths[seq_name] = tracked.depth
             runs[seq_name] = _run_record(tracked)
+            trackeds[seq_name] = tracked
         for key in targets:
-            sets[key]['rows'][mode.label] = _score(sequences, gt_depths, args, sets[key], poses,
-                                                   depths, runs, budget=key == 'full')
+            row = _score(sequences, gt_depths, args, sets[key], poses, depths, runs,
+                         budget=key == 'full')
+            row['sources'] = pooled_sources(trackeds, sets[key]['frames'])
+            sets[key]['rows'][mode.label] = row
     if args.baselines:
         zero = {n: baselines.zero_motion(len(seq)) for n, seq in sequences}
         for entry in sets.values():

@@ -63,6 +63,33 @@ def budget_table(entry):
     return lines
 
 
+def _counts(counts):
+    return ', '.join(f'{name} {count}' for name, count in counts.items()) or '–'
+
+
+def sources_table(entry):
+    """Where each mode's motion came from: frames per source and fallback, all sequences.
+
+    Rows of the tracked modes (baselines have no sources); the yaw-rate gain repeated beside
+    the rotation sources.
+    """
+    rows = [(label, row) for label, row in entry['rows'].items() if 'sources' in row]
+    if not rows:
+        return []
+    lines = ['| method | rotation | translation direction | step length | geometry fallbacks '
+             '| median inliers | yaw-rate gain |', '|---|---|---|---|---|---|---|']
+    for label, row in rows:
+        sources = row['sources']
+        median = sources.get('geometry_inliers_median')
+        cells = [label, _counts(sources['rotation_sources']),
+                 _counts(sources['direction_sources']), _counts(sources['step_sources']),
+                 _counts(sources['geometry_fallbacks']),
+                 '–' if median is None else f'{median:g} ({sources["geometry_frames"]} frames)',
+                 fmt(row.get('yaw_rate', {}).get('gain'), 3)]
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return lines
+
+
 def per_sequence_table(entry):
     sequences = list(next(iter(entry['rows'].values()))['per_sequence'])
     head = '| method | ' + ' | '.join(f'{s}: t_err % raw / scale-aligned, ATE m raw / '
