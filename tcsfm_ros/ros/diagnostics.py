@@ -1,12 +1,15 @@
-"""``vo_node``'s counters, its throttled problem log and the level of its ``/diagnostics``."""
+"""``vo_node``'s counters, its throttled problem log, its sources and its ``/diagnostics``."""
 
 from collections import deque
 import re
+import threading
 import time
-from typing import Optional, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
+
+from tcsfm_ros.core.sources import COUNT_KEYS, counts_text, frame_sources, SOURCE_FIELDS
 
 PROBLEM_LOG_PERIOD_S = 5.0  # one log line per kind of problem per this many seconds
 
@@ -98,3 +101,51 @@ def diagnostic_values(counters: Counters, window: tuple, now: float, restarts: i
               'restarts': str(restarts), 'worker_busy_s': f'{stalled_s:.1f}',
               'latency_ms_median': f'{counters.median_latency_ms():.1f}'}
     return values
+
+
+class SourceTally:
+    """Running counts of a live stream's sources, and its last frame's (``vo_node``).
+
+    :meth:`add` and :meth:`values` may be called from different threads (the node's worker
+    and its diagnostics timer).
+    """
+
+    def __init__(self):
+        """Start with no frame."""
+        self._lock = threading.Lock()
+        self._counts = {name: {} for name in SOURCE_FIELDS}
+        self._last: Optional[Dict[str, str]] = None
+        self._last_inliers = 0
+        self._scale = (float('nan'), 'none yet')
+
+    def add(self, estimate: Any) -> None:
+        """Count one published frame's Estimate (its sources and its scale)."""
+        sources = frame_sources(estimate)
+        with self._lock:
+            for name, value in sources.items():
+                if value:
+                    counts = self._counts[name]
+                    counts[value] = counts.get(value, 0) + 1
+            self._last = sources
+            self._last_inliers = int(getattr(estimate, 'geometry_inliers', 0) or 0)
+            self._scale = (float(estimate.scale), str(estimate.scale_source))
+
+    def values(self) -> Dict[str, str]:
+        """Return the ``/diagnostics`` key/values: the last frame's and the counts.
+
+        ``scale``, ``scale_source``, ``rotation_source``, ``direction_source``,
+        ``step_source``, ``geometry_fallback`` (``none`` when the geometry was used or is
+        off), ``geometry_inliers`` of the last published frame (``none yet`` before the
+        first); ``rotation_sources``, ``direction_sources``, ``step_sources`` and
+        ``geometry_fallbacks``: the counts since start as one line of JSON.
+        """
+        with self._lock:
+            scale, scale_source = self._scale
+            last = self._last
+            values = {'scale': f'{scale:.4f}', 'scale_source': scale_source}
+            for name in SOURCE_FIELDS:
+                values[name] = 'none yet' if last is None else last[name] or 'none'
+            values['geometry_inliers'] = 'none yet' if last is None else str(self._last_inliers)
+            for name in SOURCE_FIELDS:
+                values[COUNT_KEYS[name]] = counts_text(self._counts[name])
+        return values

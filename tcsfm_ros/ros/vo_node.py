@@ -36,7 +36,7 @@ from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_values,
-                                       PROBLEM_LOG_PERIOD_S, ProblemLog)
+                                       PROBLEM_LOG_PERIOD_S, ProblemLog, SourceTally)
 from tcsfm_ros.ros.params import (build_config, build_node_parameters, default_parameters,
                                   load_model, NODE_PARAMETER_NAMES, undeclared_warnings)
 from tcsfm_ros.ros.spinning import FrameWorker, resolve_executor, run_until_signal
@@ -103,7 +103,7 @@ class VoNode(Node):
         self._counters = Counters()
         self._problems = ProblemLog()
         self._last_restart = ''
-        self._scale = (float('nan'), 'none yet')
+        self._sources = SourceTally()  # the last frame's scale and sources, and the counts
         self._frames = FrameWorker(self._process, self._on_failure, self._restart,
                                    self.params.queue_size
                                    if self.params.queue_mode == 'latest' else None).start()
@@ -281,7 +281,7 @@ class VoNode(Node):
             output.angular, into=self._odom_msg))
         estimate = output.estimate
         self._state = 'lost' if output.lost and estimate.index > 0 else 'tracking'
-        self._scale = (estimate.scale, estimate.scale_source)
+        self._sources.add(estimate)
         self._counters.motion_contradictions += int(estimate.motion_contradiction)
         if self._tf is not None:
             self._tf.sendTransform(conversions.transform_stamped(
@@ -309,10 +309,9 @@ class VoNode(Node):
             counters, window, restarts, self._state, self._last_restart, stalled_s,
             self.params.diagnostics_stall_s, not self._worker.is_alive()
             and not self._frames.stopping)
-        scale, source = self._scale
         values = {'device': str(self.device),
                   **diagnostic_values(counters, window, now, restarts, stalled_s),
-                  'scale': f'{scale:.4f}', 'scale_source': source, 'state': self._state,
+                  **self._sources.values(), 'state': self._state,
                   'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem,
                   'inference': describe_forwards(self.tracker.forwards),
                   'omp_wait_policy': self._threads['omp_wait_policy'],

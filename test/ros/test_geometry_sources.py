@@ -1,0 +1,216 @@
+"""vo_node reports where each frame's motion came from (issue 30): ``/diagnostics`` and Odometry.
+
+The node's :class:`~tcsfm_ros.ros.diagnostics.SourceTally` is unit-tested first. Then a
+synthetic bag rendered at a camera-like 320x96 is played over DDS into a ``vo_node`` started
+with ``geometry.mode:=essential geometry.step:=road``: its ``/diagnostics`` must name the
+geometry as the last frame's rotation and direction source, the road as its step, and count
+every frame's sources since start; each Odometry covariance must be the one the replay of the
+same bag computes from the same frame's sources (:func:`~tcsfm_ros.core.session.
+pose_covariance`), so the published uncertainty follows the source. Waits are events set by the
+subscriptions' callbacks, with timeouts.
+"""
+
+import json
+import threading
+from types import SimpleNamespace
+import uuid
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402,I100 (after the importorskip)
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+import torch  # noqa: E402
+
+from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402
+from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
+from tcsfm_ros.core.session import LOST_QUALITY, pose_covariance  # noqa: E402
+from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa: E402
+from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
+from tcsfm_ros.replay import replay  # noqa: E402
+from tcsfm_ros.ros.diagnostics import SourceTally  # noqa: E402
+from tcsfm_ros.ros.play import play  # noqa: E402
+from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
+from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
+
+WIDTH, HEIGHT, FRAMES = 320, 96, 6
+MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=16,
+                    egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+IMAGE_TOPIC, INFO_TOPIC = '/camera/image_raw', '/camera/camera_info'
+GEOMETRY = {'geometry.mode': 'essential', 'geometry.step': 'road', 'egomotion.iterations': 1}
+SOURCE_KEYS = ('rotation_source', 'direction_source', 'step_source', 'geometry_fallback',
+               'geometry_inliers', 'rotation_sources', 'direction_sources', 'step_sources',
+               'geometry_fallbacks')
+
+
+def _estimate(rotation, direction, step, fallback='', inliers=0, scale=1.65):
+    return SimpleNamespace(rotation_source=rotation, direction_source=direction,
+                           step_source=step, geometry_fallback=fallback,
+                           geometry_inliers=inliers, scale=scale,
+                           scale_source='camera_height')
+
+
+def test_the_tally_reports_the_last_frame_and_counts_since_start():
+    tally = SourceTally()
+    before = tally.values()
+    assert set(SOURCE_KEYS) | {'scale', 'scale_source'} == set(before)
+    assert before['rotation_source'] == 'none yet' and before['scale_source'] == 'none yet'
+    assert before['rotation_sources'] == '{}' and before['scale'] == 'nan'
+    tally.add(_estimate('network', 'network', 'first_frame'))
+    for _ in range(3):
+        tally.add(_estimate('geometry', 'geometry', 'road', inliers=120))
+    tally.add(_estimate('network', 'network', 'previous', 'few_inliers', inliers=12,
+                        scale=1.5))
+    values = tally.values()
+    assert values['rotation_source'] == 'network' and values['step_source'] == 'previous'
+    assert values['geometry_fallback'] == 'few_inliers' and values['geometry_inliers'] == '12'
+    assert values['scale'] == '1.5000' and values['scale_source'] == 'camera_height'
+    assert json.loads(values['rotation_sources']) == {'geometry': 3, 'network': 2}
+    assert json.loads(values['step_sources']) == {'first_frame': 1, 'previous': 1, 'road': 3}
+    assert json.loads(values['geometry_fallbacks']) == {'few_inliers': 1}
+    tally.add(_estimate('geometry', 'geometry', 'road', inliers=200))
+    assert tally.values()['geometry_fallback'] == 'none'  # the geometry was used
+
+
+def test_tally_counts_from_two_threads_add_up():
+    tally = SourceTally()
+    start = threading.Barrier(4)
+
+    def add():
+        start.wait()
+        for _ in range(500):
+            tally.add(_estimate('geometry', 'geometry', 'road', inliers=100))
+
+    def read():
+        start.wait()
+        for _ in range(500):
+            json.loads(tally.values()['rotation_sources'])
+
+    threads = [threading.Thread(target=add), threading.Thread(target=add),
+               threading.Thread(target=read), threading.Thread(target=read)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert json.loads(tally.values()['rotation_sources']) == {'geometry': 1000}
+
+
+@pytest.fixture(scope='module')
+def inputs(tmp_path_factory):
+    """Return a 320x96 synthetic bag and a checkpoint of the tiny model (fixed weights)."""
+    folder = tmp_path_factory.mktemp('geometry_node')
+    bag = folder / 'synthetic'
+    write_synthetic_bag(SyntheticSequence(3, SyntheticConfig(frames=FRAMES, width=WIDTH,
+                                                             height=HEIGHT)), bag)
+    torch.manual_seed(0)
+    checkpoint = folder / 'tiny.pt'
+    save_checkpoint(checkpoint, Config(model=MODEL), *build_networks(MODEL),
+                    metadata={'what': 'fixed random weights for the geometry node test'})
+    return bag, checkpoint, folder
+
+
+class _Recorder:
+    """Odometry and this node's diagnostics values, with events for what the test waits on."""
+
+    def __init__(self, node_name):
+        self.node_name = node_name
+        self.odometry = []
+        self.diagnostics = []
+        self.matched = threading.Event()     # the listener matched the node's odom publisher
+        self.all_odometry = threading.Event()
+        self.all_diagnosed = threading.Event()  # a report counting every frame processed
+
+    def on_matched(self, info):
+        if info.current_count > 0:
+            self.matched.set()
+
+    def on_odometry(self, msg):
+        self.odometry.append(msg)
+        if len(self.odometry) >= FRAMES:
+            self.all_odometry.set()
+
+    def on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name.startswith(self.node_name + ':'):
+                values = {kv.key: kv.value for kv in status.values}
+                self.diagnostics.append(values)
+                if values.get('processed') == str(FRAMES):
+                    self.all_diagnosed.set()
+
+
+def _live(bag, checkpoint):
+    """Play ``bag`` into a vo_node with the geometry on; return the recorder."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    namespace = '/geometry' + uuid.uuid4().hex[:8]
+    overrides = dict(GEOMETRY, **{'queue.mode': 'all', 'device': 'cpu',
+                                  'model_path': str(checkpoint),
+                                  'diagnostics.period_s': 0.2})
+    node = VoNode(context=context, namespace=namespace,
+                  cli_args=['--ros-args', '-r', f'image:={IMAGE_TOPIC}',
+                            '-r', f'camera_info:={INFO_TOPIC}'],
+                  parameter_overrides=[Parameter(n, value=v) for n, v in overrides.items()])
+    recorder = _Recorder(node.get_fully_qualified_name())
+    listener = rclpy.create_node('listener', context=context, namespace=namespace)
+    listener.create_subscription(
+        Odometry, 'odom', recorder.on_odometry, RELIABLE,
+        event_callbacks=SubscriptionEventCallbacks(matched=recorder.on_matched))
+    listener.create_subscription(DiagnosticArray, '/diagnostics', recorder.on_diagnostics, 50)
+    spinner = Spinner(context, [node, listener]).start()
+    try:
+        assert node.config.geometry.mode == 'essential' and node.config.geometry.step == 'road'
+        assert recorder.matched.wait(20), 'the listener never matched the odom publisher'
+        stats = play(bag, rate=4.0, wait_for_subscribers_s=20.0,
+                     topics=[IMAGE_TOPIC, INFO_TOPIC], log=lambda *_: None)
+        assert stats.published[IMAGE_TOPIC] == FRAMES
+        assert recorder.all_odometry.wait(120), f'{len(recorder.odometry)} Odometry messages'
+        assert recorder.all_diagnosed.wait(20), 'no diagnostics counting every frame'
+    finally:
+        spinner.stop()
+        node.destroy_node()
+        listener.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return recorder
+
+
+def test_the_node_with_geometry_reports_its_sources_over_dds(inputs):
+    bag, checkpoint, folder = inputs
+    recorder = _live(bag, checkpoint)
+    values = next(v for v in recorder.diagnostics if v.get('processed') == str(FRAMES))
+    assert set(SOURCE_KEYS) <= set(values)
+    # The last frame's: the geometry's rotation and direction, the road's step.
+    assert (values['rotation_source'], values['direction_source'], values['step_source'],
+            values['geometry_fallback']) == ('geometry', 'geometry', 'road', 'none')
+    assert int(values['geometry_inliers']) >= 30  # geometry.min_inliers
+    # Since start: the first frame is the network's, every later one the geometry's.
+    assert json.loads(values['rotation_sources']) == {'geometry': FRAMES - 1, 'network': 1}
+    assert json.loads(values['direction_sources']) == {'geometry': FRAMES - 1, 'network': 1}
+    assert json.loads(values['step_sources']) == {'first_frame': 1, 'road': FRAMES - 1}
+    assert json.loads(values['geometry_fallbacks']) == {}
+
+    # The Odometry's covariance is the replay's of the same frame: from its sources.
+    result = replay(bag, folder / 'replay', model=checkpoint, device='cpu', progress=False,
+                    preview_every=0, video=False, overrides=GEOMETRY)
+    records = result.tracked
+    assert [r.rotation_source for r in records] == ['network'] + ['geometry'] * (FRAMES - 1)
+    assert len(recorder.odometry) == len(records) == FRAMES
+    for msg, record in zip(recorder.odometry, records):
+        assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == \
+            record.stamp_ns
+        expected, _ = pose_covariance(
+            record.quality, LOST_QUALITY, record.rotation_source, record.direction_source,
+            record.step_source, record.geometry_fallback, record.geometry_inliers,
+            record.geometry_parallax_px)
+        covariance = np.array(msg.pose.covariance)
+        assert np.isfinite(covariance).all() and np.all(np.diag(covariance.reshape(6, 6)) > 0)
+        np.testing.assert_allclose(covariance, expected, rtol=1e-4)
+    # ... which differs from the network-only covariance of the same residual.
+    record, covariance = records[-1], np.array(recorder.odometry[-1].pose.covariance)
+    network, _ = pose_covariance(record.quality, LOST_QUALITY)
+    assert not np.allclose(covariance, network, rtol=1e-3)
