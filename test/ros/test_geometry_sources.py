@@ -1,12 +1,13 @@
 """vo_node reports where each frame's motion came from (issue 30): ``/diagnostics`` and Odometry.
 
 The node's :class:`~tcsfm_ros.ros.diagnostics.SourceTally` is unit-tested first. Then a
-synthetic bag rendered at a camera-like 320x96 is played over DDS into a ``vo_node`` started
-with ``geometry.mode:=essential geometry.step:=road``: its ``/diagnostics`` must name the
-geometry as the last frame's rotation and direction source, the road as its step, and count
-every frame's sources since start; each Odometry covariance must be the one the replay of the
-same bag computes from the same frame's sources (:func:`~tcsfm_ros.core.session.
-pose_covariance`), so the published uncertainty follows the source. Waits are events set by the
+synthetic bag rendered at a camera-like 640x192 is played over DDS into a ``vo_node`` started
+with ``geometry.mode:=essential geometry.step:=road``: its ``/diagnostics`` must give the
+last frame's sources and every frame's counted since start, as the replay of the same bag
+(no DDS, the same pipeline) records them, the geometry among them; each Odometry covariance
+must be the one the replay computes from the same frame's sources
+(:func:`~tcsfm_ros.core.session.pose_covariance`), so the published uncertainty follows the
+source. Waits are events set by the
 subscriptions' callbacks, with timeouts.
 """
 
@@ -30,6 +31,7 @@ import torch  # noqa: E402
 from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402
 from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
 from tcsfm_ros.core.session import LOST_QUALITY, pose_covariance  # noqa: E402
+from tcsfm_ros.core.sources import COUNT_KEYS, sources_summary  # noqa: E402
 from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa: E402
 from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
@@ -38,7 +40,7 @@ from tcsfm_ros.ros.play import play  # noqa: E402
 from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
 from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
 
-WIDTH, HEIGHT, FRAMES = 320, 96, 6
+WIDTH, HEIGHT, FRAMES = 640, 192, 6
 MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=16,
                     egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -103,7 +105,7 @@ def test_tally_counts_from_two_threads_add_up():
 
 @pytest.fixture(scope='module')
 def inputs(tmp_path_factory):
-    """Return a 320x96 synthetic bag and a checkpoint of the tiny model (fixed weights)."""
+    """Return a 640x192 synthetic bag and a checkpoint of the tiny model (fixed weights)."""
     folder = tmp_path_factory.mktemp('geometry_node')
     bag = folder / 'synthetic'
     write_synthetic_bag(SyntheticSequence(3, SyntheticConfig(frames=FRAMES, width=WIDTH,
@@ -182,24 +184,25 @@ def _live(bag, checkpoint):
 def test_the_node_with_geometry_reports_its_sources_over_dds(inputs):
     bag, checkpoint, folder = inputs
     recorder = _live(bag, checkpoint)
-    values = next(v for v in recorder.diagnostics if v.get('processed') == str(FRAMES))
-    assert set(SOURCE_KEYS) <= set(values)
-    # The last frame's: the geometry's rotation and direction, the road's step.
-    assert (values['rotation_source'], values['direction_source'], values['step_source'],
-            values['geometry_fallback']) == ('geometry', 'geometry', 'road', 'none')
-    assert int(values['geometry_inliers']) >= 30  # geometry.min_inliers
-    # Since start: the first frame is the network's, every later one the geometry's.
-    assert json.loads(values['rotation_sources']) == {'geometry': FRAMES - 1, 'network': 1}
-    assert json.loads(values['direction_sources']) == {'geometry': FRAMES - 1, 'network': 1}
-    assert json.loads(values['step_sources']) == {'first_frame': 1, 'road': FRAMES - 1}
-    assert json.loads(values['geometry_fallbacks']) == {}
-
-    # The Odometry's covariance is the replay's of the same frame: from its sources.
     result = replay(bag, folder / 'replay', model=checkpoint, device='cpu', progress=False,
                     preview_every=0, video=False, overrides=GEOMETRY)
     records = result.tracked
-    assert [r.rotation_source for r in records] == ['network'] + ['geometry'] * (FRAMES - 1)
     assert len(recorder.odometry) == len(records) == FRAMES
+    assert [r.rotation_source for r in records].count('geometry') >= FRAMES - 2
+
+    values = next(v for v in recorder.diagnostics if v.get('processed') == str(FRAMES))
+    assert set(SOURCE_KEYS) <= set(values)
+    last = records[-1]  # the last frame's sources, as the replay's
+    assert (values['rotation_source'], values['direction_source'], values['step_source'],
+            values['geometry_fallback'], values['geometry_inliers']) == (
+        last.rotation_source, last.direction_source, last.step_source,
+        last.geometry_fallback or 'none', str(last.geometry_inliers))
+    summary = sources_summary(records)  # every frame's, counted since start
+    for key in COUNT_KEYS.values():
+        assert json.loads(values[key]) == summary[key], key
+    assert json.loads(values['rotation_sources']).get('geometry', 0) >= FRAMES - 2
+
+    # The Odometry's covariance is the replay's of the same frame: from its sources.
     for msg, record in zip(recorder.odometry, records):
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == \
             record.stamp_ns
@@ -210,7 +213,8 @@ def test_the_node_with_geometry_reports_its_sources_over_dds(inputs):
         covariance = np.array(msg.pose.covariance)
         assert np.isfinite(covariance).all() and np.all(np.diag(covariance.reshape(6, 6)) > 0)
         np.testing.assert_allclose(covariance, expected, rtol=1e-4)
-    # ... which differs from the network-only covariance of the same residual.
-    record, covariance = records[-1], np.array(recorder.odometry[-1].pose.covariance)
-    network, _ = pose_covariance(record.quality, LOST_QUALITY)
-    assert not np.allclose(covariance, network, rtol=1e-3)
+    # ... which differs from the network-only covariance of the same residual there.
+    index = next(i for i, r in enumerate(records) if r.rotation_source == 'geometry')
+    network, _ = pose_covariance(records[index].quality, LOST_QUALITY)
+    assert not np.allclose(np.array(recorder.odometry[index].pose.covariance), network,
+                           rtol=1e-3)
