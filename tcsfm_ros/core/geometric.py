@@ -87,8 +87,8 @@ class GeometryConfig:
         min_inliers: fewer essential-matrix inliers than this falls back.
         min_parallax_px: the median rotation-compensated track motion (input px) below which
             the pair has too little parallax for a direction.
-        standing_px: the median raw track motion (input px) below which the camera stands
-            still: zero motion.
+        standing_px: the 90th percentile of the raw track motion (input px) below which the
+            camera stands still: zero motion.
         max_prior_rotation_deg: an answer whose rotation differs from the prior's by more
             than this is rejected (deg).
         max_prior_direction_deg: an answer whose direction's *axis* is more than this off the
@@ -103,6 +103,8 @@ class GeometryConfig:
             10 Hz).
         normal_window: the road normal is the median over this many frames' normals turned
             along the travel (:meth:`tcsfm_ros.core.hybrid.HybridMotion._road_normal`).
+        refine_iterations: Levenberg-Marquardt iterations on the inliers' Sampson distances
+            after the robust estimator (:func:`refine_two_view`; 0: none).
         seed_flow: start Lucas-Kanade from the flow the previous frame's motion predicts
             (constant velocity on a pure rotation), which keeps fast, near road texture.
 
@@ -127,6 +129,7 @@ class GeometryConfig:
     road_region: str = 'corridor'
     max_step_m: float = 5.0
     normal_window: int = 15
+    refine_iterations: int = 10
     seed_flow: bool = True
 
     def __post_init__(self):
@@ -143,7 +146,8 @@ class GeometryConfig:
         require(self.estimator in ESTIMATORS, s, 'estimator',
                 f'must be one of {", ".join(sorted(ESTIMATORS))}', self.estimator)
         for name, low, high in (('corners', 8, 100000), ('window_px', 5, 101), ('levels', 0, 8),
-                                ('min_inliers', 5, 100000), ('normal_window', 1, 10000)):
+                                ('min_inliers', 5, 100000), ('normal_window', 1, 10000),
+                                ('refine_iterations', 0, 100)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool)
                     and low <= value <= high, s, name, f'must be an integer in {low}..{high}',
@@ -233,6 +237,83 @@ def derotated_motion_px(previous_px: np.ndarray, current_px: np.ndarray, k: np.n
     return np.linalg.norm(current_px - moved, axis=1)
 
 
+def _skew(vector: np.ndarray) -> np.ndarray:
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def sampson_px(rotation: np.ndarray, direction: np.ndarray, previous_n: np.ndarray,
+               current_n: np.ndarray, focal_px: float) -> np.ndarray:
+    """Return ``[N]`` the Sampson distances (px) of correspondences to ``E = [t]x R``.
+
+    ``previous_n``, ``current_n`` ``[N,2]`` normalised image coordinates; the first-order
+    distance of the pair to the epipolar geometry, times ``focal_px``.
+    """
+    essential = _skew(direction) @ rotation
+    x1 = np.c_[previous_n, np.ones(len(previous_n))]
+    x2 = np.c_[current_n, np.ones(len(current_n))]
+    ex1, etx2 = x1 @ essential.T, x2 @ essential
+    numerator = np.sum(x2 * ex1, axis=1)
+    denominator = ex1[:, 0] ** 2 + ex1[:, 1] ** 2 + etx2[:, 0] ** 2 + etx2[:, 1] ** 2
+    return focal_px * numerator / np.sqrt(np.maximum(denominator, 1e-30))
+
+
+def refine_two_view(rotation: np.ndarray, direction: np.ndarray, previous_n: np.ndarray,
+                    current_n: np.ndarray, focal_px: float, huber_px: float,
+                    iterations: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``(R [3,3], unit t [3])`` refined on the inliers' Sampson distances.
+
+    The robust estimators stop at the best minimal-sample model (with a local optimisation
+    that still leaves 0.05-0.1 deg of rotation noise on 0.2 px tracks); this is
+    Levenberg-Marquardt with Huber weights (``huber_px``) on five parameters: a left
+    rotation increment and the direction on its sphere (two tangent steps). A step is kept
+    only when the robust cost falls. OpenCV has no such refinement of an essential matrix.
+    """
+    def robust(residuals):
+        magnitude = np.abs(residuals)
+        return float(np.sum(np.where(magnitude <= huber_px, 0.5 * magnitude ** 2,
+                                     huber_px * (magnitude - 0.5 * huber_px))))
+
+    def moved(params, r0, t0):
+        increment, _ = cv2.Rodrigues(params[:3].reshape(3, 1))
+        basis = np.linalg.svd(t0.reshape(1, 3))[2][1:]  # two tangent directions of t0
+        t = t0 + basis.T @ params[3:]
+        return increment @ r0, t / np.linalg.norm(t)
+
+    def residual(params, r0, t0):
+        r, t = moved(params, r0, t0)
+        return sampson_px(r, t, previous_n, current_n, focal_px)
+
+    damping = 1e-3
+    direction = direction / np.linalg.norm(direction)
+    current = residual(np.zeros(5), rotation, direction)
+    cost = robust(current)
+    for _ in range(iterations):
+        jacobian = np.empty((len(current), 5))
+        for column in range(5):
+            step = np.zeros(5)
+            step[column] = 1e-7
+            jacobian[:, column] = (residual(step, rotation, direction) - current) / 1e-7
+        magnitude = np.abs(current)
+        weights = np.where(magnitude <= huber_px, 1.0, huber_px / np.maximum(magnitude, 1e-12))
+        normal = jacobian.T @ (jacobian * weights[:, None])
+        gradient = jacobian.T @ (weights * current)
+        improved = False
+        for _ in range(5):
+            delta = -np.linalg.solve(normal + damping * np.diag(np.diag(normal) + 1e-12),
+                                     gradient)
+            candidate_r, candidate_t = moved(delta, rotation, direction)
+            candidate = sampson_px(candidate_r, candidate_t, previous_n, current_n, focal_px)
+            if robust(candidate) < cost:
+                rotation, direction, current = candidate_r, candidate_t, candidate
+                cost, damping, improved = robust(candidate), damping * 0.3, True
+                break
+            damping *= 10.0
+        if not improved or np.abs(delta).max() < 1e-9:
+            break
+    return rotation, direction
+
+
 class CornerTracker:
     """Shi-Tomasi corners kept alive across frames with pyramidal Lucas-Kanade (OpenCV)."""
 
@@ -246,8 +327,9 @@ class CornerTracker:
         self._previous: Optional[np.ndarray] = None  # [h,w] uint8 at the tracking resolution
         self._points = np.zeros((0, 1, 2), np.float32)
 
-    def _detect(self, grey: np.ndarray, keep: np.ndarray, scale: float) -> np.ndarray:
-        """Return ``keep`` ``[N,1,2]`` topped up with new corners away from it."""
+    def _detect(self, grey: np.ndarray, keep: np.ndarray, scale: float,
+                avoid: Optional[np.ndarray] = None) -> np.ndarray:
+        """Return ``keep`` ``[N,1,2]`` topped up with new corners away from it and ``avoid``."""
         cfg = self.config
         missing = cfg.corners - len(keep)
         # Detection costs a pass over the whole image: top up only once a tenth is gone.
@@ -257,6 +339,8 @@ class CornerTracker:
         mask = np.full(grey.shape, 255, np.uint8)
         for x, y in keep.reshape(-1, 2):
             cv2.circle(mask, (int(round(x)), int(round(y))), int(math.ceil(spacing)), 0, -1)
+        for x, y in (np.zeros((0, 2)) if avoid is None else avoid.reshape(-1, 2)):
+            cv2.circle(mask, (int(round(x)), int(round(y))), int(math.ceil(3 * spacing)), 0, -1)
         fresh = cv2.goodFeaturesToTrack(grey, missing, cfg.corner_quality, spacing, mask=mask,
                                         blockSize=3)
         if fresh is None:
@@ -274,13 +358,15 @@ class CornerTracker:
                 (the seed of Lucas-Kanade).
 
         Returns ``(previous [N,2], current [N,2])`` float64 pixels at the tracking resolution
-        of the tracks that survived the round trip (empty for the first frame).
+        of the tracks that survived the round trip (empty for the first frame). Call
+        :meth:`top_up` next.
 
         """
         cfg = self.config
         window = (cfg.window_px, cfg.window_px)
         previous, points = self._previous, self._points
         self._previous = grey
+        self._grey = None
         if previous is None or previous.shape != grey.shape or len(points) == 0:
             self._points = self._detect(grey, np.zeros((0, 1, 2), np.float32), scale)
             return np.zeros((0, 2)), np.zeros((0, 2))
@@ -301,9 +387,25 @@ class CornerTracker:
         round_trip = np.linalg.norm((back - points).reshape(-1, 2), axis=1)
         good = ((status.reshape(-1) == 1) & (status_back.reshape(-1) == 1) & inside
                 & (round_trip <= cfg.round_trip_px * scale))
-        self._points = self._detect(grey, current[good], scale)
+        self._points, self._grey, self._scale = current[good], grey, scale
         return (points[good].reshape(-1, 2).astype(np.float64),
                 current[good].reshape(-1, 2).astype(np.float64))
+
+    def top_up(self, keep: Optional[np.ndarray] = None):
+        """Drop the tracks ``keep`` ``[N]`` bool says not to keep, and detect new corners.
+
+        ``keep`` is over the tracks :meth:`track` returned (None: all). The dropped ones (the
+        essential matrix's outliers: a moving car, a bad track) are not detected again: new
+        corners stay three spacings away from them, so the corner budget goes to the static
+        scene rather than back onto the car.
+        """
+        if self._grey is None:  # the first frame was detected in track()
+            return
+        points, avoid = self._points, None
+        if keep is not None and len(keep) == len(points):
+            points, avoid = points[keep], points[~keep]
+        self._points = self._detect(self._grey, points, self._scale, avoid)
+        self._grey = None
 
 
 def _solutions(essential: np.ndarray):
@@ -365,9 +467,12 @@ class GeometricStage:
             predict = k @ self._last_rotation @ np.linalg.inv(k)
         previous_px, current_px = self.tracker.track(grey, scale, predict)
         if prior_camera_T_previous is None:
+            self.tracker.top_up()
             return GeometricMotion(SOURCE_NETWORK, 'first_frame')
+        self._keep = None  # set by _solve once the essential matrix has inliers
         result = self._solve(previous_px, current_px, k, scale,
                              np.asarray(prior_camera_T_previous, np.float64))
+        self.tracker.top_up(self._keep)
         self._last_rotation = (result.rotation if result.rotation is not None
                                else np.asarray(prior_camera_T_previous, np.float64)[:3, :3])
         return result
@@ -377,8 +482,12 @@ class GeometricStage:
         tracks = len(previous_px)
         if tracks < max(cfg.min_inliers, 8):
             return GeometricMotion(SOURCE_NETWORK, 'few_corners', tracks=tracks)
-        motion_px = float(np.median(np.linalg.norm(current_px - previous_px, axis=1))) / scale
-        if motion_px < cfg.standing_px:
+        moved_px = np.linalg.norm(current_px - previous_px, axis=1) / scale
+        motion_px = float(np.median(moved_px))
+        # Standing: the near points (the 90th percentile) do not move either; a median alone
+        # is the far points', which a slow creep does not move (seed 5's stop: 3.7 cm read
+        # as 0.11 px).
+        if float(np.percentile(moved_px, 90)) < cfg.standing_px:
             return GeometricMotion(SOURCE_STANDING, 'low_parallax', rotation=np.eye(3),
                                    direction=np.zeros(3), tracks=tracks, motion_px=motion_px)
         method = ESTIMATORS[cfg.estimator]
@@ -388,6 +497,7 @@ class GeometricStage:
             return GeometricMotion(SOURCE_NETWORK, 'no_solution', tracks=tracks,
                                    motion_px=motion_px)
         inlier = mask.reshape(-1).astype(bool)
+        self._keep = inlier
         k_inv = np.linalg.inv(k)
         previous_n = (k_inv @ np.c_[previous_px, np.ones(tracks)].T)[:2].T[inlier]
         current_n = (k_inv @ np.c_[current_px, np.ones(tracks)].T)[:2].T[inlier]
@@ -402,6 +512,10 @@ class GeometricStage:
         close = [c for c in candidates if c[0] >= 0.9 * most]
         count, rotation, direction, front = min(
             close, key=lambda c: rotation_angle_deg(c[1].T @ prior_rotation))
+        if cfg.refine_iterations and count >= 8:
+            rotation, direction = refine_two_view(
+                rotation, direction, previous_n[front], current_n[front], float(k[0, 0]),
+                cfg.threshold_px * scale, cfg.refine_iterations)
         derotated = derotated_motion_px(previous_px[inlier], current_px[inlier], k, rotation)
         parallax_px = float(np.median(derotated)) / scale
         common = {'tracks': tracks, 'inliers': count, 'parallax_px': parallax_px,

@@ -181,10 +181,12 @@ class HybridMotion:
                 :attr:`needs_images`).
             k_input: ``[3,3]`` intrinsics of ``image`` (px).
             network_camera_T_previous: ``[4,4]`` the network's motion in network units.
-            scale: metres per network unit in use; ``scale_source`` its source.
+            scale: metres per network unit in use.
+            scale_source: its source (``Estimate.scale_source``).
             refined: the photometric refinement changed the network's motion.
             depth_m: ``[h,w]`` the current frame's metric depth at network resolution
-                (``triangulated``); ``k_network`` ``[3,3]`` the network-resolution intrinsics.
+                (``triangulated``).
+            k_network: ``[3,3]`` the network-resolution intrinsics.
             ground_mask: ``[h,w]`` bool, the network's ground pixels (``road``; None if unknown).
             timings: when given, ``geometry_tracking`` (corners, essential matrix) and
                 ``road_step`` (ms) are added to it.

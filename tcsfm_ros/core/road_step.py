@@ -34,9 +34,9 @@ import numpy as np
 
 #: The golden ratio's conjugate, the bracket shrink factor of golden-section search.
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-#: The blurred cost is sampled at this many steps across the bracket before the search: it has
-#: more than one basin on a long bracket (the road's texture repeats; 0.1 m apart on 5 m).
-SCAN_SAMPLES = 51
+#: The blurred cost is sampled this far apart (m) across the bracket before the search: it has
+#: more than one basin on a long bracket (the road's texture repeats).
+SCAN_SPACING_M = 0.1
 
 
 @dataclass
@@ -178,30 +178,34 @@ def direction_along_road(normal: np.ndarray, camera_R_previous: np.ndarray,
 def road_step(previous_grey: np.ndarray, current_grey: np.ndarray, road_mask: np.ndarray,
               k: np.ndarray, camera_R_previous: np.ndarray, direction: np.ndarray,
               normal: np.ndarray, height_m: float, bracket_m: Tuple[float, float],
-              min_pixels: int = 500, lattice_px: int = 3, huber: float = 8.0) -> RoadStep:
+              min_pixels: int = 300, lattice_px: int = 0, huber: float = 8.0) -> RoadStep:
     """Return the :class:`RoadStep` between two undistorted grey frames (module docstring).
 
     Golden-section search of the step on a blurred pair (a wide basin) around the best of
-    :data:`SCAN_SAMPLES` samples across ``bracket_m``, then on the sharp pair around that
+    samples :data:`SCAN_SPACING_M` apart across ``bracket_m``, then on the sharp pair around that
     minimum.
 
     Args:
-        previous_grey, current_grey: ``[H,W]`` uint8 at the input resolution.
+        previous_grey: ``[H,W]`` uint8 the previous frame at the input resolution.
+        current_grey: ``[H,W]`` uint8 the current frame.
         road_mask: ``[H,W]`` bool, the road pixels of the current frame.
         k: ``[3,3]`` intrinsics (px).
-        camera_R_previous: ``[3,3]`` the frame's rotation; ``direction`` ``[3]`` its unit
-            translation direction (camera_t_previous).
+        camera_R_previous: ``[3,3]`` the frame's rotation.
+        direction: ``[3]`` its unit translation direction (camera_t_previous).
         normal: ``[3]`` unit road normal in the previous optical frame, pointing down to the
             road (the mounting's, through :func:`normal_along_travel`).
         height_m: the camera's height above the road (m).
         bracket_m: ``(low, high)`` the step lengths searched (m).
         min_pixels: fewer road pixels than this: not valid.
-        lattice_px: road pixels are taken on a lattice of this spacing.
+        lattice_px: road pixels are taken on a lattice of this spacing; 0: one that grows
+            with the image (1 up to 629 px wide, 2 up to 1049, 3 for KITTI's 1241), so the
+            cost has about the same number of pixels at every size.
         huber: the Huber threshold of the cost (grey levels).
 
     """
-    pixels = road_pixels(road_mask, lattice_px)
     height, width = previous_grey.shape
+    lattice_px = lattice_px or max(1, int(round(width / 420.0)))
+    pixels = road_pixels(road_mask, lattice_px)
     if len(pixels):
         margin = (pixels[:, 0] > 1) & (pixels[:, 0] < width - 2) & (pixels[:, 1] < height - 2)
         pixels = pixels[margin]
@@ -219,10 +223,11 @@ def road_step(previous_grey: np.ndarray, current_grey: np.ndarray, road_mask: np
         cost = _RoadCost(previous, current, pixels, k, camera_R_previous, direction,
                          np.asarray(normal, np.float64), height_m, huber)
         if sigma == 2.0:  # golden-section search in the basin of the scan's best sample
-            samples = np.linspace(low, high, SCAN_SAMPLES)
+            count = max(3, int(math.ceil((high - low) / SCAN_SPACING_M)) + 1)
+            samples = np.linspace(low, high, count)
             best = int(np.argmin([cost(float(value)) for value in samples]))
             low = float(samples[max(best - 1, 0)])
-            high = float(samples[min(best + 1, SCAN_SAMPLES - 1)])
+            high = float(samples[min(best + 1, count - 1)])
         length, cost_value = golden_section(cost, low, high, tolerance)
         span = 10.0 * tolerance
         low = max(float(bracket_m[0]), length - span)

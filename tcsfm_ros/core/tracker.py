@@ -371,6 +371,8 @@ class Tracker:
         quality, refined, motion, hybrid = float('nan'), {}, {}, {}
         if previous is None and self._hybrid is not None:
             self._hybrid.start(frame.image_input, frame.k_input)
+            if self._hybrid.stage is not None:
+                hybrid = HybridFields(geometry_fallback='first_frame').as_dict()
         if previous is not None:
             camera_T_previous, quality, refined = self._motion(frame, previous, depth, timings)
             camera_T_previous = camera_T_previous.double().cpu().numpy()
