@@ -13,6 +13,7 @@
     # The model and where it runs.
     model_path: ''              # checkpoint (ours or the authors' best_model.pt); '' = shipped
     model_preset: ''            # the authors' best_model.pt needs 'authors_kitti'
+    platform: ''                # car | ground_robot | handheld: geometry, step, motion prior in one
     device: auto                # auto | cpu | cuda | cuda:N
     # Input and outputs.
     queue:

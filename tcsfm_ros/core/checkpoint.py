@@ -106,12 +106,12 @@ class Checkpoint:
         """Return the config a tracker runs this checkpoint with (vo_node's and replay's base).
 
         The authors' format: the whole preset (their pipeline, :meth:`Config.authors_kitti`).
-        Ours: the embedded ``model`` and ``loss``, :class:`Config` defaults elsewhere (the
+        Ours: the embedded ``model`` and ``loss``, :meth:`Config.run_defaults` elsewhere (the
         embedded sections say how the model was trained, not how a robot runs it).
         """
         if self.metadata.get('source_format') == 'authors':
             return self.config
-        return Config(model=self.config.model, loss=self.config.loss)
+        return Config.run_defaults(self.config.model, self.config.loss)
 
     def networks(self, device='cpu') -> Tuple[DepthNetwork, EgomotionNetwork]:
         """Return ``(depth, egomotion)`` with the weights loaded strictly, on device, in eval()."""

@@ -389,6 +389,20 @@ class Config:
                               f'post-processing refines); set one of them off')
 
     @classmethod
+    def run_defaults(cls, model: ModelConfig = None, loss: LossConfig = None) -> 'Config':
+        """Return what our checkpoints run with (vo_node, replay, eval): defaults, camera on.
+
+        The section defaults (the paper's pipeline, which the core's oracle and conformance
+        tests pin) with the geometric stage and the road step on (``geometry.mode:
+        essential``, ``geometry.step: road``): measured better on real KITTI 01 + 06, the
+        camera-size held-out routes and the demo drive (docs/eval/geometry.md). ``model`` and
+        ``loss`` are the checkpoint's (defaults when None). The authors' preset keeps the
+        paper's pipeline exactly (:meth:`authors_kitti`).
+        """
+        return cls(model=model or ModelConfig(), loss=loss or LossConfig(),
+                   geometry=GeometryConfig(mode='essential', step='road'))
+
+    @classmethod
     def authors_kitti(cls) -> 'Config':
         """Return the authors' KITTI pipeline for their released checkpoints (``authors_kitti``).
 

@@ -49,6 +49,9 @@ class OdometryMetrics:
         path_length_m: ground-truth path length (m).
         segments: the per-segment devkit errors (for pooling sequences).
         ate_sse: sum of squared position errors (m^2, for pooling).
+        ate_sim3_m: ATE (m) after Umeyama's Sim(3) alignment (rotation, translation and scale;
+            ``evo_ape -as``), whatever ``alignment`` is: the shape of the trajectory alone.
+        ate_sim3_sse: its sum of squared position errors (m^2, for pooling).
 
     """
 
@@ -64,11 +67,14 @@ class OdometryMetrics:
     path_length_m: float
     segments: SegmentErrors = field(repr=False)
     ate_sse: float = field(repr=False, default=float('nan'))
+    ate_sim3_m: float = float('nan')
+    ate_sim3_sse: float = field(repr=False, default=float('nan'))
 
     def as_dict(self) -> Dict[str, Any]:
         """Return the figures as plain data (no per-segment arrays)."""
         return {'alignment': self.alignment, 't_err_percent': self.t_err_percent,
                 'r_err_deg_per_100m': self.r_err_deg_per_100m, 'ate_m': self.ate_m,
+                'ate_sim3_m': self.ate_sim3_m,
                 'scale': self.scale, 'scale_defined': self.scale_defined,
                 'lengths_m': list(self.lengths_m), 'num_segments': self.num_segments,
                 'num_frames': self.num_frames, 'path_length_m': self.path_length_m}
@@ -102,6 +108,7 @@ def evaluate_odometry(gt, estimate, lengths: Optional[Sequence[float]] = None,
     lengths = tuple(float(x) for x in (segment_lengths(path_length) if lengths is None
                                        else lengths))
     moving = bool(np.any(np.abs(estimate[:, :3, 3]) > 0))
+    sim3 = ate_rpe.ape(gt, estimate, alignment='sim3' if moving else 'none')
     out = {}
     for alignment in ALIGNMENTS:
         devkit_alignment = alignment if (moving or alignment == 'none') else 'none'
@@ -114,7 +121,7 @@ def evaluate_odometry(gt, estimate, lengths: Optional[Sequence[float]] = None,
             alignment, result.t_err_percent, result.r_err_deg_per_100m, ape.stats.rmse,
             float(result.scale), moving or alignment == 'none', lengths,
             result.num_segments, int(gt.shape[0]), path_length, result.segments,
-            ape.stats.sse)
+            ape.stats.sse, sim3.stats.rmse, sim3.stats.sse)
     return out
 
 
@@ -180,5 +187,7 @@ def pool_odometry(results: Sequence[Mapping[str, OdometryMetrics]]
             alignment, t_err, r_err, math.sqrt(sum(p.ate_sse for p in parts) / frames),
             float(np.mean([p.scale for p in parts])), all(p.scale_defined for p in parts),
             lengths, len(segments), frames, sum(p.path_length_m for p in parts), segments,
-            sum(p.ate_sse for p in parts))
+            sum(p.ate_sse for p in parts),
+            math.sqrt(sum(p.ate_sim3_sse for p in parts) / frames),
+            sum(p.ate_sim3_sse for p in parts))
     return out

@@ -150,12 +150,13 @@ def evaluation_config(checkpoint_config: Config,
     """Return the config an evaluation runs: the checkpoint's model, loss and iterations.
 
     Like ``vo_node`` and ``tcsfm replay``, the ``scale``, ``pft``, ``camera`` and ``input``
-    sections are the defaults (camera-height scale, 1.65 m; PFT off; level camera), not what
+    sections are :meth:`Config.run_defaults` (camera-height scale, 1.65 m; PFT off; level
+    camera; the geometric stage with the road step), not what
     the checkpoint recorded for training; unlike them, ``egomotion.iterations`` defaults to the
     number the model was *trained* with (the "T/T" evaluation), window causal. ``overrides``
     are dotted names (``{'egomotion.iterations': 4, 'pft.mode': 'per_frame'}``).
     """
-    base = Config(model=checkpoint_config.model, loss=checkpoint_config.loss)
+    base = Config.run_defaults(checkpoint_config.model, checkpoint_config.loss)
     base = base.with_overrides({
         'egomotion.iterations': checkpoint_config.egomotion.iterations,
         'egomotion.average_forward_inverse':

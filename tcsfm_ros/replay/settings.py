@@ -171,13 +171,13 @@ def parse_overrides(items: Sequence[str]) -> Dict[str, Any]:
 
 
 def node_config(checkpoint_config: Config, overrides: Optional[Dict[str, Any]] = None) -> Config:
-    """Return the config the node would run: the checkpoint's model and loss, defaults elsewhere.
+    """Return the config the node would run: the checkpoint's model and loss, run defaults.
 
     ``vo_node`` sets every ``egomotion``/``scale``/``pft``/``camera``/``input`` field from its
-    parameters (whose defaults are :class:`Config`'s), so a checkpoint's own values there are
+    parameters (whose defaults are :meth:`Config.run_defaults`), so a checkpoint's own values are
     not used; ``overrides`` are the parameters a user would set.
     """
-    base = Config(model=checkpoint_config.model, loss=checkpoint_config.loss)
+    base = Config.run_defaults(checkpoint_config.model, checkpoint_config.loss)
     return base.with_overrides(dict(overrides or {}))
 
 

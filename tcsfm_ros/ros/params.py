@@ -17,6 +17,7 @@ from typing import Any, Callable, Dict, Iterable, List, Optional
 
 from tcsfm_ros.core.checkpoint import load_checkpoint
 from tcsfm_ros.core.config import Config, ConfigError
+from tcsfm_ros.core.platforms import PLATFORMS
 from tcsfm_ros.core.session import LOST_QUALITY
 from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
@@ -34,6 +35,7 @@ class NodeParameters:
 
     model_path: str = ''
     model_preset: str = ''          # for the authors' best_model.pt: 'authors_kitti'
+    platform: str = ''              # '' | car | ground_robot | handheld (core/platforms.py)
     device: str = 'auto'            # auto | cpu | cuda | cuda:N
     queue_mode: str = 'latest'      # latest (robots) | all (bag replay: nothing dropped)
     queue_size: int = 1             # latest mode: 1 bounds latency to 2x the tracker time
@@ -54,6 +56,8 @@ class NodeParameters:
         """Raise :class:`ConfigError` naming the first invalid parameter."""
         checks = [
             ('queue.mode', self.queue_mode in ('latest', 'all'), "'latest' or 'all'"),
+            ('platform', self.platform in ('',) + tuple(PLATFORMS),
+             "'' or one of " + ', '.join(sorted(PLATFORMS))),
             ('queue.size', isinstance(self.queue_size, int) and self.queue_size >= 1, '>= 1'),
             ('image_transport', self.image_transport in ('raw', 'compressed'),
              "'raw' or 'compressed'"),
@@ -77,7 +81,8 @@ class NodeParameters:
 
 # ROS name -> NodeParameters field (dots group related parameters in YAML).
 NODE_PARAMETER_NAMES = {
-    'model_path': 'model_path', 'model_preset': 'model_preset', 'device': 'device',
+    'model_path': 'model_path', 'model_preset': 'model_preset', 'platform': 'platform',
+    'device': 'device',
     'queue.mode': 'queue_mode', 'queue.size': 'queue_size',
     'image_transport': 'image_transport', 'frames.odom': 'odom_frame',
     'frames.base': 'base_frame', 'publish_tf': 'publish_tf',
@@ -101,10 +106,11 @@ def default_parameters(config: Optional[Config] = None) -> Dict[str, Any]:
     """Return every parameter name with its default (what ``declare_parameter`` gets).
 
     The core sections' defaults are ``config``'s (the loaded model's config, so that the
-    authors' preset shows its own values; :class:`Config` defaults when None).
+    authors' preset shows its own values; :meth:`Config.run_defaults`, what our checkpoints
+    run with, when None).
     """
     defaults = {}
-    config = config or Config()
+    config = config or Config.run_defaults()
     for section in CORE_SECTIONS:
         values = getattr(config, section)
         for f in dataclasses.fields(values):

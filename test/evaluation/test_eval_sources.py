@@ -60,8 +60,10 @@ def test_a_tracked_sequence_keeps_every_frames_sources(tiny_model, route):
     assert head.geometry_fallbacks == tracked.geometry_fallbacks[:3]
     assert list(head.geometry_inliers) == list(tracked.geometry_inliers[:3])
     assert head.source_counts()['rotation_sources'] == count_values(tracked.rotation_sources[:3])
-    # The geometry off: the network everywhere, no fallback, no inliers.
-    off = track_sequence(tiny_model, route, iterations=1, limit=3)
+    # The geometry off (our checkpoints run it on, Config.run_defaults): the network
+    # everywhere, no fallback, no inliers.
+    off = track_sequence(tiny_model, route, iterations=1, limit=3,
+                         overrides={'geometry.mode': 'off', 'geometry.step': 'network'})
     assert off.rotation_sources == ['network'] * 3 and off.geometry_fallbacks == [''] * 3
     assert off.source_counts()['geometry_inliers_median'] is None
 

@@ -13,8 +13,8 @@ def fmt(value, digits=2):
 
 def odometry_table(entry, depth_columns):
     head = ('| method | t_err % raw | t_err % scale-aligned | r_err °/100 m | yaw-rate gain | '
-            'ATE m raw | ATE m scale-aligned | scale factor |')
-    rule = '|---|---|---|---|---|---|---|---|'
+            'ATE m raw | ATE m scale-aligned | ATE m Sim(3) | scale factor |')
+    rule = '|---|---|---|---|---|---|---|---|---|'
     if depth_columns:
         head += ' Abs Rel metric | δ<1.25 metric | Abs Rel median-scaled | ' \
                 'δ<1.25 median-scaled |'
@@ -26,7 +26,7 @@ def odometry_table(entry, depth_columns):
         gain = row.get('yaw_rate', {}).get('gain')
         cells = [label, fmt(raw['t_err_percent']), fmt(aligned['t_err_percent']),
                  fmt(raw['r_err_deg_per_100m']), fmt(gain, 3), fmt(raw['ate_m']),
-                 fmt(aligned['ate_m']), scale]
+                 fmt(aligned['ate_m']), fmt(raw.get('ate_sim3_m')), scale]
         if depth_columns:
             depth = row.get('depth')
             if depth:
@@ -37,7 +37,7 @@ def odometry_table(entry, depth_columns):
         lines.append('| ' + ' | '.join(cells) + ' |')
     floor = entry.get('depth_floor')
     if depth_columns and floor:
-        cells = ['constant depth, median-scaled (floor)'] + ['–'] * 7 + [
+        cells = ['constant depth, median-scaled (floor)'] + ['–'] * 8 + [
             '–', '–', fmt(floor['abs_rel'], 3), fmt(floor['a1'], 3)]
         lines.append('| ' + ' | '.join(cells) + ' |')
     return lines
