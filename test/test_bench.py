@@ -64,6 +64,20 @@ def test_every_section_is_there_with_finite_numbers(quick):
     assert 'not measured yet' in markdown  # no GPU figures committed in this temp folder
 
 
+def test_geometry_section_times_both_sizes_alone_and_beside_competitors(quick):
+    results, markdown = quick
+    section = results['geometry']
+    assert section['opencv_threads'] == 1
+    assert set(section['sizes']) == {'KITTI 01, 1241x376 grey', 'synthetic, 640x480 colour'}
+    for rows in section['sizes'].values():
+        assert set(rows) == {'alone', 'busy loop, 1 thread', 'PyTorch matmul loop, 2 threads'}
+        for row in rows.values():
+            # every frame's tracking part is inside its total, so their medians are ordered
+            assert row['frames'] == 8
+            assert 0 < row['stage_median_ms'] <= row['median_ms'] <= row['p90_ms'] <= row['max_ms']
+    assert '## The geometric stage' in markdown
+
+
 def test_speed_figures_and_ratios_come_from_the_reported_timings(quick):
     results, _ = quick
     speed = results['speed']

@@ -9,6 +9,7 @@ from typing import Dict, List, Sequence
 
 from tcsfm_ros.evaluation.bench.backends import backend_tables, fastest_exact
 from tcsfm_ros.evaluation.bench.contention import contention_tables
+from tcsfm_ros.evaluation.bench.geometry import geometry_tables
 from tcsfm_ros.evaluation.bench.speed import PAPER_MS, PASSES
 from tcsfm_ros.evaluation.bench.timing import KITTI_SIZE
 
@@ -296,6 +297,9 @@ def render(results: Dict[str, object], gpu: Sequence[Dict[str, object]] = ()) ->
     if 'contention' in results:
         lines += ['', '## Contention (replay beside other processes)', '']
         lines += contention_tables(results['contention'])
+    if 'geometry' in results:
+        lines += ['', '## The geometric stage (corners, essential matrix, road step)', '']
+        lines += geometry_tables(results['geometry'])
     if 'node' in results:
         lines += ['', '## Node overhead (vo_node over real ROS 2)', '']
         lines += _node_tables(results['node'])

@@ -17,12 +17,13 @@ from typing import Dict, List, Optional, Sequence
 from tcsfm_ros.evaluation.bench.accuracy import accuracy_section, BenchError, kitti_root
 from tcsfm_ros.evaluation.bench.backends import backends_section
 from tcsfm_ros.evaluation.bench.contention import contention_section
+from tcsfm_ros.evaluation.bench.geometry import geometry_section
 from tcsfm_ros.evaluation.bench.node import node_section
 from tcsfm_ros.evaluation.bench.report import render, TARGETS, verdicts
 from tcsfm_ros.evaluation.bench.speed import PAPER_MS, speed_section
 
 #: The sections, in the order they run.
-SECTIONS = ('speed', 'backends', 'contention', 'node', 'accuracy')
+SECTIONS = ('speed', 'backends', 'contention', 'geometry', 'node', 'accuracy')
 #: The bag the contention section replays, under the ``data`` folder.
 CONTENTION_BAG = 'bags/kitti06_0-50'
 
@@ -97,6 +98,9 @@ def run_bench(settings: BenchSettings) -> Dict[str, object]:
         print('contention ...', flush=True)
         bag = str(Path(settings.data) / CONTENTION_BAG) if settings.data else None
         results['contention'] = contention_section(settings.quick, settings.threads, bag)
+    if 'geometry' in settings.sections:
+        print('geometry ...', flush=True)
+        results['geometry'] = geometry_section(settings.quick, settings.data)
     if 'node' in settings.sections:
         print('node ...', flush=True)
         results['node'] = node_section(settings.quick, settings.threads)
