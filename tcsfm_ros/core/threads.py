@@ -101,14 +101,19 @@ class ThreadSettings:
 
 
 def apply_torch_threads(settings: ThreadSettings) -> Dict[str, object]:
-    """Set PyTorch's intra-op and inter-op pools once; return what torch reports back.
+    """Set PyTorch's intra-op and inter-op pools and OpenCV's pool once; return them.
+
+    OpenCV's pool (the geometric stage's tracking and the road step) gets ``intra_op``
+    threads too, rather than its default of every core.
 
     The inter-op pool can only be sized before PyTorch first uses it; when that has happened
     already, its size is left as it is and ``inter_op_note`` says so. Returns
-    ``{'intra_op', 'inter_op', 'omp_wait_policy', 'inter_op_note'}`` as read back.
+    ``{'intra_op', 'inter_op', 'omp_wait_policy', 'opencv', 'inter_op_note'}`` as read back.
     """
+    import cv2
     import torch
     torch.set_num_threads(settings.intra_op)
+    cv2.setNumThreads(settings.intra_op)
     note = ''
     if torch.get_num_interop_threads() != settings.inter_op:
         try:
@@ -117,4 +122,5 @@ def apply_torch_threads(settings: ThreadSettings) -> Dict[str, object]:
             note = f'not changed: {error}'
     return {'intra_op': torch.get_num_threads(), 'inter_op': torch.get_num_interop_threads(),
             'omp_wait_policy': os.environ.get('OMP_WAIT_POLICY', 'unset (OpenMP spins a while)'),
+            'opencv': cv2.getNumThreads(),
             'inter_op_note': note}
