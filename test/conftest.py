@@ -11,7 +11,8 @@ machine without the backend extras, unless a test is marked ``auto_backend``: an
 export and compile per tracker would cost every tracker test start-up time, and the
 network-level goldens are torch's. The backends' own numerics, and ``auto`` choosing openvino,
 are tested in ``test/core/test_backends.py`` (marked); the ``tcsfm`` and ``vo_node`` processes
-the tests start run the real default.
+the tests start run the real default. The backend cache (``inference.cache_dir``) of the
+session is a temporary folder (``$TCSFM_CACHE_DIR``), never the user's.
 """
 
 import os
@@ -58,6 +59,19 @@ def shared_dir() -> Path:
 def shared_data_dir() -> Path:
     """Return the shared data folder (``reference/``, ``data/``): :func:`shared_dir`."""
     return shared_dir()
+
+
+@pytest.fixture(scope='session', autouse=True)
+def _backend_cache_in_a_session_folder(tmp_path_factory):
+    """Point the backend cache (``inference.cache_dir: ''``) at a folder of this session.
+
+    Trackers that name a backend, and the ``tcsfm`` and ``vo_node`` processes the tests start
+    (they inherit the environment), then never write into the user's own cache folder.
+    """
+    from tcsfm_ros.core.backend_cache import CACHE_DIR_VARIABLE
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(CACHE_DIR_VARIABLE, str(tmp_path_factory.mktemp('backend_cache')))
+        yield
 
 
 @pytest.fixture(scope='session', autouse=True)

@@ -1,4 +1,4 @@
-"""``tcsfm export`` (a checkpoint -> a shipped fp16 model or ONNX graphs), ``tcsfm curves``."""
+"""``tcsfm export`` (a checkpoint -> a shipped model, ONNX graphs, the cache) and ``curves``."""
 
 import argparse
 
@@ -10,14 +10,27 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description='Write CHECKPOINT in float16 without the unused ImageNet classifier of '
                     'the encoder to OUT and record its SHA-256 in SHA256SUMS next to OUT.')
     export.add_argument('checkpoint', help='checkpoint to export (e.g. RUN/checkpoints/best.pt)')
-    export.add_argument('--out', required=True, help='model file to write, e.g. '
-                        'models/tcsfm_synthetic.pt (with --onnx: a folder)')
+    export.add_argument('--out', help='model file to write, e.g. models/tcsfm_synthetic.pt '
+                        '(with --onnx: a folder); required unless --cache')
     export.add_argument('--onnx', action='store_true',
                         help='write depth.onnx, egomotion.onnx and tcsfm_onnx.json (inputs, '
                              'pre-processing, constants) into the folder OUT instead; needs '
                              "the extra: pip install 'tcsfm_ros[onnx]'")
     export.add_argument('--preset', default=None,
                         help="config of an authors' best_model.pt (authors_kitti)")
+    export.add_argument('--cache', action='store_true',
+                        help='instead: build the backend cache of the checkpoint (the exported '
+                             'and compiled networks vo_node reads at start-up) for '
+                             "--backend and --threads, e.g. in a robot's image")
+    export.add_argument('--cache-dir', default='',
+                        help="with --cache: the cache folder (inference.cache_dir; default '': "
+                             '$TCSFM_CACHE_DIR, else $XDG_CACHE_HOME/tcsfm_ros, else '
+                             '~/.cache/tcsfm_ros)')
+    export.add_argument('--backend', default='auto',
+                        help='with --cache: inference.backend (auto, onnxruntime, openvino)')
+    export.add_argument('--threads', type=int, default=0,
+                        help="with --cache: inference.threads of the robot's node (0: the "
+                             'cores this process may use); it is part of the key')
     export.set_defaults(handler=run_export)
     curves = subparsers.add_parser(
         'curves', help='plot training and validation loss curves of training runs',
@@ -33,6 +46,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run_export(args) -> int:
     """Export the checkpoint and print its SHA-256 (``--onnx``: the graphs and their JSON)."""
     from tcsfm_ros.core.checkpoint import CheckpointError
+    if args.cache:
+        return run_export_cache(args)
+    if not args.out:
+        print('tcsfm export: --out is required (unless --cache)')
+        return 2
     if args.onnx:
         return run_export_onnx(args)
     from tcsfm_ros.training.export import export_model
@@ -62,6 +80,45 @@ def run_export_onnx(args) -> int:
     for kind, network in record['networks'].items():
         print(f'{network["sha256"]}  {args.out}/{network["file"]}  {network["input"]["shape"]}')
     print(f'wrote {args.out}/{BUNDLE_JSON}')
+    return 0
+
+
+def run_export_cache(args) -> int:
+    """Build the backend cache entries of the checkpoint's networks; print what was found."""
+    import torch
+
+    from tcsfm_ros.core.backends import BackendError, tracker_forwards
+    from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
+    from tcsfm_ros.core.config import ConfigError, PFTMode
+
+    try:
+        checkpoint = load_checkpoint(args.checkpoint, args.preset)
+        config = checkpoint.run_config.with_overrides({
+            'inference.backend': args.backend, 'inference.threads': args.threads,
+            'inference.cache_dir': args.cache_dir})
+        if config.inference.cache_dir == 'none':
+            print('tcsfm export: --cache-dir none: there is no cache to build')
+            return 2
+        *_, what = tracker_forwards(config.inference, config.pft.mode is not PFTMode.OFF,
+                                    config.model, *checkpoint.networks('cpu'), 'cpu',
+                                    torch.float32)
+    except (CheckpointError, ConfigError, BackendError, OSError) as error:
+        print(f'tcsfm export: {error}')
+        return 2
+    if not any('cache' in info for info in what.values()):
+        print(f'tcsfm export: inference.backend {args.backend} runs torch here (no onnxruntime '
+              'or openvino extra installed): torch needs no cache')
+        return 2
+    words = {'miss': 'built', 'hit': 'already cached', 'not read': 'not needed'}
+    for kind, info in what.items():
+        found = ', '.join(f'{entry} {words.get(status, status)}' for entry, status in
+                          info['cache'].items() if entry != 'dir') if 'cache' in info \
+            else 'torch, not cached'
+        print(f'{kind}: {info["backend"]} {info["version"]}, {info["intra_op"]} threads, '
+              f'{config.model.image_height}x{config.model.image_width}: {found} '
+              f'({info["build_s"]:.2f} s)')
+    folders = sorted({info['cache']['dir'] for info in what.values() if 'cache' in info})
+    print(f'cache folder: {", ".join(folders)}')
     return 0
 
 

@@ -16,17 +16,27 @@ dynamic, height and width the model's) and run it in float32 with the thread poo
 Both are optional extras (``pip install 'tcsfm_ros[onnx]'`` or ``'tcsfm_ros[openvino]'``; the
 exporter needs the ``onnx`` package, in both); an absent one raises :class:`BackendError`
 naming the extra. They run on the CPU only, in float32.
+
+:func:`tracker_forwards` keeps what it exports and compiles in the on-disk cache of
+``inference.cache_dir`` (:mod:`tcsfm_ros.core.backend_cache`): a start with a warm cache reads
+the compiled model (openvino) or the ONNX graph (onnxruntime) instead of exporting and
+compiling, and does not import the exporter. What a runner holds is built when it is made
+(each network at the input shape the tracker feeds); reading its settings never compiles.
 """
 
 import copy
 import importlib
+import importlib.util
 import io
-from typing import Callable, Dict, List, Tuple
+import time
+from typing import Callable, Dict, List, Optional, Tuple
 import warnings
 
 import torch
 from torch import nn
 
+from tcsfm_ros.core.backend_cache import (BackendCache, cache_root, cpu_identity, entry_key,
+                                          network_fingerprint, REBUILT)
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 
 #: The backends of ``inference.backend``.
@@ -66,8 +76,21 @@ def require_backend(backend: str):
     if backend == 'torch':
         return torch
     module = _import(EXTRAS[backend][0], backend)
-    _import('onnx', backend)  # torch.onnx.export needs it
+    _exporter_installed(backend)
     return module
+
+
+def _exporter_installed(backend: str) -> None:
+    """Raise :class:`BackendError` unless ``onnx`` (torch.onnx.export needs it) is installed.
+
+    Found, not imported (a second): a start with a warm cache does not export.
+    """
+    try:
+        found = importlib.util.find_spec('onnx') is not None
+    except (ImportError, ValueError):  # ValueError: a module in sys.modules without a spec
+        found = False
+    if not found:
+        _import('onnx', backend)  # raises, naming the extra
 
 
 def available_backends() -> List[str]:
@@ -160,29 +183,78 @@ class OnnxRuntimeNetwork:
 class OpenVinoNetwork:
     """A network forward in OpenVINO (CPU plugin, f32, accuracy mode, no pinning).
 
-    OpenVINO compiles for static shapes best: one compiled model per batch size seen.
+    OpenVINO compiles for static shapes best: one compiled model per batch size.
+    :meth:`prepare` compiles one (or, given a cache, imports it from there); a call with a
+    batch size not prepared compiles it then.
     """
 
     backend = 'openvino'
 
-    def __init__(self, model: bytes, threads: ThreadSettings):
-        """Read ``model`` (ONNX bytes); compile it at the first call of each batch size."""
+    def __init__(self, model, threads: ThreadSettings, cache: Optional[BackendCache] = None,
+                 onnx_key: str = '', label: str = 'network'):
+        """Hold ``model`` (ONNX bytes, or a callable that returns them when first needed).
+
+        With ``cache`` (and ``onnx_key``, the key of the ONNX graph's entry), :meth:`prepare`
+        reads and writes the compiled model there; ``label`` names it in the cache's lines.
+        """
         ov = require_backend('openvino')
         self._core = ov.Core()
-        self._model = model
+        self._source = model
         self._config = {'INFERENCE_NUM_THREADS': threads.intra_op, 'NUM_STREAMS': 1,
                         'ENABLE_CPU_PINNING': False, 'PERFORMANCE_HINT': 'LATENCY',
                         'INFERENCE_PRECISION_HINT': 'f32', 'EXECUTION_MODE_HINT': 'ACCURACY'}
         self._compiled = {}
+        self._cache, self._onnx_key, self._label = cache, onnx_key, label
         self.version = ov.__version__
+
+    def _model(self) -> bytes:
+        if callable(self._source):
+            self._source = self._source()
+        return self._source
+
+    def _compile(self, shape: Tuple[int, ...]):
+        model = self._core.read_model(self._model())
+        model.reshape(list(shape))
+        return self._core.compile_model(model, 'CPU', self._config)
+
+    def compiled_fields(self, shape: Tuple[int, ...]) -> Dict[str, object]:
+        """Return what the compiled model of ``shape`` depends on (its cache entry's key)."""
+        return {'entry': 'openvino', 'onnx': self._onnx_key, 'version': self.version,
+                'shape': list(shape), 'config': {k: str(v) for k, v in self._config.items()},
+                'cpu': cpu_identity()}
+
+    def prepare(self, shape: Tuple[int, ...]) -> str:
+        """Compile the model for input ``shape`` (or import it from the cache).
+
+        Returns the cache's answer: ``hit``, ``miss`` or ``rebuilt`` (``off``: no cache).
+        """
+        shape = tuple(shape)
+        if self._cache is None:
+            self._compiled[shape] = self._compile(shape)
+            return 'off'
+        fields = self.compiled_fields(shape)
+        files, status = self._cache.load(fields, f'compiled OpenVINO model of the {self._label}')
+        if files is not None:
+            try:
+                self._compiled[shape] = self._core.import_model(
+                    io.BytesIO(files['compiled']), 'CPU', self._config)
+                return status
+            except Exception as error:  # checked, yet refused by OpenVINO: rebuild it
+                self._cache.reject(f'compiled OpenVINO model of the {self._label}',
+                                   self._cache.folder(fields),
+                                   f'refused by OpenVINO {self.version} ({error})')
+                status = REBUILT
+        compiled = self._compile(shape)
+        blob = io.BytesIO()
+        compiled.export_model(blob)
+        self._cache.store(fields, {'compiled': blob.getvalue()})
+        self._compiled[shape] = compiled
+        return status
 
     def _compiled_for(self, shape: Tuple[int, ...]):
         compiled = self._compiled.get(shape)
         if compiled is None:
-            model = self._core.read_model(self._model)
-            model.reshape(list(shape))
-            compiled = self._core.compile_model(model, 'CPU', self._config)
-            self._compiled[shape] = compiled
+            compiled = self._compiled[shape] = self._compile(shape)
         return compiled
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
@@ -191,10 +263,20 @@ class OpenVinoNetwork:
         return torch.from_numpy(self._compiled_for(tuple(array.shape))(array)[0].copy())
 
     def settings(self) -> Dict[str, object]:
-        """Return the compiled model's settings as OpenVINO reports them back."""
+        """Return the compiled model's settings as OpenVINO reports them back.
+
+        Before anything is compiled, the settings requested (``compiled``: False); this never
+        compiles.
+        """
         compiled = next(iter(self._compiled.values()), None)
         if compiled is None:
-            compiled = self._compiled_for((1,) + tuple(self._input_shape()[1:]))
+            config = self._config
+            return {'backend': self.backend, 'version': self.version,
+                    'intra_op': int(config['INFERENCE_NUM_THREADS']), 'inter_op': 1,
+                    'streams': int(config['NUM_STREAMS']),
+                    'cpu_pinning': bool(config['ENABLE_CPU_PINNING']),
+                    'execution_mode': str(config['EXECUTION_MODE_HINT']),
+                    'precision': str(config['INFERENCE_PRECISION_HINT']), 'compiled': False}
         read = {name: compiled.get_property(name) for name in
                 ('INFERENCE_NUM_THREADS', 'NUM_STREAMS', 'ENABLE_CPU_PINNING',
                  'EXECUTION_MODE_HINT')}
@@ -205,31 +287,76 @@ class OpenVinoNetwork:
                 'execution_mode': str(read['EXECUTION_MODE_HINT']),
                 'precision': str(compiled.get_property('INFERENCE_PRECISION_HINT'))}
 
-    def _input_shape(self):
-        shape = self._core.read_model(self._model).inputs[0].get_partial_shape()
-        return [d.get_length() if d.is_static else 1 for d in shape]
+
+def onnx_fields(network: nn.Module, example: torch.Tensor, kind: str) -> Dict[str, object]:
+    """Return what the ONNX graph of ``network`` depends on (its cache entry's key).
+
+    The fingerprint of the weights exported (the network's as given: the tracker's own),
+    the kind, the input's channels, height and width (the batch is dynamic), the dtype,
+    the opset and torch's version.
+    """
+    return {'entry': 'onnx', 'kind': kind, 'network': network_fingerprint(network),
+            'input': list(example.shape[1:]), 'dtype': 'float32', 'opset': OPSET,
+            'torch': torch.__version__}
+
+
+def onnx_graph(network: nn.Module, example: torch.Tensor, kind: str,
+               cache: Optional[BackendCache] = None, fields=None) -> Tuple[bytes, str]:
+    """Return ``(the ONNX graph of network, the cache's answer)``: read it or export it.
+
+    The answer: ``hit``, ``miss`` (exported and stored), ``rebuilt`` (an entry that could not
+    be trusted, exported again) or ``off`` (no cache: exported). ``fields``: the entry's
+    :func:`onnx_fields`, when already computed.
+    """
+    if cache is None:
+        return export_onnx(network, example, kind), 'off'
+    fields = fields or onnx_fields(network, example, kind)
+    files, status = cache.load(fields, f'ONNX graph of the {kind} network')
+    if files is not None:
+        return files['model.onnx'], status
+    model = export_onnx(network, example, kind)
+    cache.store(fields, {'model.onnx': model})
+    return model, status
 
 
 def network_runner(network: nn.Module, backend: str, example: torch.Tensor, kind: str,
-                   threads: ThreadSettings) -> Callable[[torch.Tensor], torch.Tensor]:
+                   threads: ThreadSettings, cache: Optional[BackendCache] = None
+                   ) -> Callable[[torch.Tensor], torch.Tensor]:
     """Return the forward of ``network`` on ``backend`` (the network itself for ``torch``).
 
     Args:
         network: the depth or egomotion network.
         backend: one of :data:`BACKENDS`.
         example: an input ``[B,C,H,W]`` of the size the tracker feeds (the model's input
-            size; the exported graph fixes H and W, the batch stays dynamic).
+            size; the exported graph fixes H and W, the batch stays dynamic; openvino
+            compiles for this shape now).
         kind: ``depth`` or ``egomotion``.
         threads: pool sizes of the runtime's session (torch's own pools are set once at
             start-up by :func:`~tcsfm_ros.core.threads.apply_torch_threads`).
+        cache: where the ONNX graph and the compiled model are read from and written to
+            (None: exported and compiled afresh). The runner's ``cache`` attribute says what
+            each lookup found (``{'onnx': ..., 'openvino': ...}``).
 
     """
     require_backend(backend)
     if backend == 'torch':
         return network
-    model = export_onnx(network, example, kind)
-    runner = OnnxRuntimeNetwork if backend == 'onnxruntime' else OpenVinoNetwork
-    return runner(model, threads)
+    if backend == 'onnxruntime':
+        model, status = onnx_graph(network, example, kind, cache)
+        runner = OnnxRuntimeNetwork(model, threads)
+        runner.cache = {'onnx': status}
+        return runner
+    fields = onnx_fields(network, example, kind) if cache is not None else None
+    found = {}
+
+    def graph() -> bytes:  # read (or exported) only when something has to be compiled
+        model, found['onnx'] = onnx_graph(network, example, kind, cache, fields)
+        return model
+    runner = OpenVinoNetwork(graph, threads, cache, entry_key(fields) if fields else '',
+                             f'{kind} network')
+    compiled = runner.prepare(tuple(example.shape))
+    runner.cache = {'onnx': found.get('onnx', 'not read'), 'openvino': compiled}
+    return runner
 
 
 def runner_settings(runner, dtype=torch.float32) -> Dict[str, object]:
@@ -274,8 +401,11 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
 
     A non-zero ``inference.threads`` also sizes torch's own pools
     (:func:`~tcsfm_ros.core.threads.apply_torch_threads`), so ``--set inference.threads=N``
-    holds for ``tcsfm replay``, ``eval`` and ``bench`` as for the node. Raises
-    :class:`BackendError` naming the setting at fault.
+    holds for ``tcsfm replay``, ``eval`` and ``bench`` as for the node. The exported and
+    compiled networks are read from and written to the cache of ``inference.cache_dir``
+    (:mod:`~tcsfm_ros.core.backend_cache`); each network's entry of ``what runs what`` says
+    what the cache found (``cache``) and how long its runner took to make (``build_s``).
+    Raises :class:`BackendError` naming the setting at fault.
     """
     backend = resolve_backend(inference.backend, device, dtype)
     if backend != 'torch':
@@ -288,26 +418,51 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
     threads = ThreadSettings.resolve(inference.threads, inference.inter_op_threads)
     if inference.threads:  # given explicitly: torch's pools too (vo_node sizes them always)
         apply_torch_threads(threads)
+    root = cache_root(inference.cache_dir) if backend != 'torch' else None
+    cache = BackendCache(root) if root is not None else None
     height, width = model.image_height, model.image_width
-    depth_backend = 'torch' if pft_on else backend
-    depth = network_runner(depth_network, depth_backend, torch.zeros(1, 3, height, width),
-                           'depth', threads)
-    egomotion = network_runner(egomotion_network, backend, torch.zeros(2, 6, height, width),
-                               'egomotion', threads)
-    what = {'depth': runner_settings(depth, dtype),
-            'egomotion': runner_settings(egomotion, dtype)}
+    backends = {'depth': 'torch' if pft_on else backend, 'egomotion': backend}
+    examples = {'depth': torch.zeros(1, 3, height, width),
+                'egomotion': torch.zeros(2, 6, height, width)}
+    networks = {'depth': depth_network, 'egomotion': egomotion_network}
+    runners, what = {}, {}
+    for kind in ('depth', 'egomotion'):
+        start = time.perf_counter()
+        runners[kind] = network_runner(networks[kind], backends[kind], examples[kind], kind,
+                                       threads, cache)
+        what[kind] = runner_settings(runners[kind], dtype)
+        if hasattr(runners[kind], 'cache'):
+            what[kind]['cache'] = dict(runners[kind].cache, dir=str(root) if root else 'off')
+        what[kind]['build_s'] = time.perf_counter() - start
     if pft_on and backend != 'torch':
         what['depth']['note'] = 'pft.mode is not off: the fine-tuned depth network runs in torch'
-    return depth, egomotion, what
+    return runners['depth'], runners['egomotion'], what
+
+
+def cache_summary(info: Dict[str, object]) -> str:
+    """Return what the cache found for one network (``''`` for torch), e.g. ``openvino hit``.
+
+    ``off`` where no cache is used; a lookup that was not needed (the ONNX graph behind a
+    compiled model read from the cache) is left out.
+    """
+    cache = info.get('cache')
+    if not cache:
+        return ''
+    found = {k: v for k, v in cache.items() if k != 'dir' and v != 'not read'}
+    if all(v == 'off' for v in found.values()):
+        return 'off'
+    return ', '.join(f'{k} {v}' for k, v in found.items())
 
 
 def describe_forwards(what: Dict[str, Dict[str, object]]) -> str:
-    """Return one line: which backend runs each network, with its threads and waiting."""
+    """Return one line: which backend runs each network, with its threads, waiting and cache."""
     parts = []
     for name, info in what.items():
         spin = ''
         if 'intra_op_allow_spinning' in info:
             spin = ', spinning ' + ('off' if info['intra_op_allow_spinning'] == '0' else 'on')
+        cache = cache_summary(info)
+        cache = f', cache: {cache}' if cache else ''
         parts.append(f'{name} {info["backend"]} {info["version"]} ({info["intra_op"]} intra-op, '
-                     f'{info["inter_op"]} inter-op threads{spin}, {info["precision"]})')
+                     f'{info["inter_op"]} inter-op threads{spin}, {info["precision"]}{cache})')
     return '; '.join(parts)

@@ -5,6 +5,7 @@
 
 from dataclasses import dataclass
 import enum
+import os
 
 from tcsfm_ros.core.overrides import ConfigError
 
@@ -123,6 +124,11 @@ class InferenceConfig:
             float32; PFT's depth stays in torch).
         threads, inter_op_threads: intra-op and inter-op pools of every backend, set once at
             start-up (:mod:`tcsfm_ros.core.threads`); threads 0 = the cores the process may use.
+        cache_dir: where onnxruntime and openvino keep the exported and compiled networks
+            between starts (:mod:`tcsfm_ros.core.backend_cache`): ``''`` (default) the user
+            cache folder (``$TCSFM_CACHE_DIR``, else ``$XDG_CACHE_HOME/tcsfm_ros``, else
+            ``~/.cache/tcsfm_ros``), an absolute folder (``~`` expanded), or ``'none'``: no
+            cache (not ``off``, which YAML and ROS parameters read as false).
 
     """
 
@@ -130,6 +136,7 @@ class InferenceConfig:
     backend: str = 'auto'
     threads: int = 0
     inter_op_threads: int = 1
+    cache_dir: str = ''
 
     def __post_init__(self):
         """Validate every field."""
@@ -141,3 +148,7 @@ class InferenceConfig:
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 1024,
                     'inference', name, 'must be an integer in 0..1024 (0 = automatic)', value)
+        value = self.cache_dir
+        require(isinstance(value, str) and (value in ('', 'none') or os.path.isabs(
+            os.path.expanduser(value))) and '\0' not in value, 'inference', 'cache_dir',
+            "must be '' (the user cache folder), 'none' or an absolute folder", value)
