@@ -38,8 +38,9 @@ from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_values,
                                        PROBLEM_LOG_PERIOD_S, ProblemLog, SourceTally)
 from tcsfm_ros.ros.params import (build_config, build_node_parameters, default_parameters,
-                                  load_model, NODE_PARAMETER_NAMES, undeclared_warnings)
+                                  NODE_PARAMETER_NAMES, undeclared_warnings)
 from tcsfm_ros.ros.spinning import FrameWorker, resolve_executor, run_until_signal
+from tcsfm_ros.ros.startup import StartupLog
 
 try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
     from tf2_ros import TransformBroadcaster
@@ -66,13 +67,13 @@ class VoNode(Node):
         (tests and embedding use this); otherwise the checkpoint provides both.
         """
         super().__init__('vo_node', **node_kwargs)
+        self._startup = StartupLog(self.get_logger())  # each start-up phase with its time
         defaults = default_parameters()
         try:  # the node's own parameters first: they say which model to load
             values = self._declare({n: defaults[n] for n in NODE_PARAMETER_NAMES})
             self.params = build_node_parameters(values)
             if networks is None:
-                networks, model_config = load_model(self.params, self.get_logger().warning,
-                                                    self.get_logger().info)
+                networks, model_config = self._startup.load_model(self.params)
             # The core sections default to the model's own config (the authors' preset).
             core = default_parameters(model_config or Config())
             values = self._declare({n: v for n, v in core.items() if n not in values})
@@ -92,7 +93,8 @@ class VoNode(Node):
         self._threads = apply_torch_threads(ThreadSettings.resolve(inference.threads,
                                                                    inference.inter_op_threads))
         try:  # an absent backend extra; a dtype the device or the runtime cannot do
-            self.tracker = Tracker(self.config, networks, self.device)
+            self.tracker = self._startup.phase('backends', Tracker, self.config, networks,
+                                               self.device)
         except (BackendError, TrackerError) as error:
             raise StartupError(str(error)) from None
         self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
@@ -269,6 +271,7 @@ class VoNode(Node):
         if self._frames.stopping:  # shutting down: the publishers may be gone
             return
         self._publish(output, output.tag if output.tag is not None else frame.tag)
+        self._startup.published(output)
         self._counters.processed += 1
         self._counters.latencies_ms.append(1e3 * (time.monotonic() - received))
 
