@@ -93,14 +93,15 @@ def sources_table(entry):
 def per_sequence_table(entry):
     sequences = list(next(iter(entry['rows'].values()))['per_sequence'])
     head = '| method | ' + ' | '.join(f'{s}: t_err % raw / scale-aligned, ATE m raw / '
-                                      'scale-aligned' for s in sequences) + ' |'
+                                      'scale-aligned / Sim(3)' for s in sequences) + ' |'
     lines = [head, '|---|' + '---|' * len(sequences)]
     for label, row in entry['rows'].items():
         cells = [label]
         for seq in sequences:
             raw, aligned = row['per_sequence'][seq]['none'], row['per_sequence'][seq]['scale']
             cells.append(f'{fmt(raw["t_err_percent"])} / {fmt(aligned["t_err_percent"])}, '
-                         f'{fmt(raw["ate_m"])} / {fmt(aligned["ate_m"])}')
+                         f'{fmt(raw["ate_m"])} / {fmt(aligned["ate_m"])} / '
+                         f'{fmt(raw.get("ate_sim3_m"))}')
         lines.append('| ' + ' | '.join(cells) + ' |')
     return lines
 
