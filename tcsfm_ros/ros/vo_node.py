@@ -30,6 +30,7 @@ from tcsfm_ros.core.backends import BackendError, describe_forwards
 from tcsfm_ros.core.checkpoint import CheckpointError
 from tcsfm_ros.core.config import Config, ConfigError
 from tcsfm_ros.core.device import select_device
+from tcsfm_ros.core.platforms import apply_platform
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker, TrackerError
 from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
@@ -75,7 +76,8 @@ class VoNode(Node):
             if networks is None:
                 networks, model_config = self._startup.load_model(self.params)
             # The core sections default to the model's own config (the authors' preset).
-            core = default_parameters(model_config or Config())
+            core = default_parameters(apply_platform(model_config or Config(),
+                                                     self.params.platform))
             values = self._declare({n: v for n, v in core.items() if n not in values})
             self._warn_undeclared(defaults)
             self.config = build_config(values, model_config or Config())

@@ -98,3 +98,21 @@ def test_robot_file_keeps_the_preset_and_an_explicit_override_wins(
     wanted = dict(PRESET, **ROBOT, **expected)
     values = _read_parameters(arguments, list(wanted), tmp_path / 'vo_node.log')
     assert values == wanted, (Path(tmp_path / 'vo_node.log').read_text())
+
+
+@pytest.mark.parametrize('overrides,expected', [
+    ([], {}),
+    (['-p', 'geometry.step:=network', '-p', 'motion.model:=planar'],
+     {'geometry.step': 'network', 'motion.model': 'planar'}),
+], ids=['platform', 'explicit_override'])
+def test_platform_sets_its_keys_over_the_preset_and_under_explicit_ones(
+        authors_checkpoint, tmp_path, overrides, expected):
+    """``platform:=ground_robot`` on the authors' checkpoint: its keys, the rest the preset's."""
+    arguments = ['--params-file', str(ROBOT_FILE), '-p', f'model_path:={authors_checkpoint}',
+                 '-p', 'model_preset:=authors_kitti', '-p', 'platform:=ground_robot',
+                 '-p', 'device:=cpu', '-p', 'inference.backend:=torch', *overrides]
+    platform = {'geometry.mode': 'essential', 'geometry.step': 'road',
+                'motion.model': 'nonholonomic', 'motion.allow_reverse': True}
+    wanted = {**PRESET, **platform, **expected}
+    values = _read_parameters(arguments, list(wanted), tmp_path / 'vo_node.log')
+    assert values == wanted, (Path(tmp_path / 'vo_node.log').read_text())
