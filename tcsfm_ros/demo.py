@@ -60,6 +60,10 @@ DEMO_FILES = {
     'vo_node.log': "the node process's output",
 }
 
+#: The smallest size the drive is rendered at (width, height px): a camera's, like the
+#: held-out twins' (config/heldout_synthetic_640.yaml).
+CAMERA_SIZE = (640, 192)
+
 
 class DemoError(RuntimeError):
     """The demo cannot run or its node failed; the message says what to do."""
@@ -213,11 +217,17 @@ class _Run:
     timings: Dict[str, float] = field(default_factory=dict)
 
     def render(self, frames: int, seed: int, moving_objects: int, log) -> None:
-        """Render the drive at the model's input size into ``input_bag/``."""
+        """Render the drive at a camera's size (:data:`CAMERA_SIZE`) into ``input_bag/``.
+
+        At least 640x192 (the model's input size when it is larger): the geometric stage works
+        on the input image at its own resolution, and no camera is as small as the shipped
+        model's 192x64 input.
+        """
         from tcsfm_ros.data.bags import BagReader
         from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
         from tcsfm_ros.data.synthetic.bag import write_synthetic_bag
-        width, height = self.config.model.image_width, self.config.model.image_height
+        width = max(CAMERA_SIZE[0], self.config.model.image_width)
+        height = max(CAMERA_SIZE[1], self.config.model.image_height)
         self.sequence = SyntheticSequence(seed, SyntheticConfig(
             frames=frames, width=width, height=height, moving_objects=moving_objects))
         self.input_bag = self.out / 'input_bag'
@@ -332,8 +342,8 @@ def _demo_metrics(run: _Run, live, odometry) -> Dict[str, Any]:
         'what': 'a rendered synthetic drive played into vo_node over ROS 2 (DDS), its outputs '
                 'recorded as received',
         'seed': run.sequence.seed,
-        'rendered': {'frames': len(run.sequence), 'width': run.config.model.image_width,
-                     'height': run.config.model.image_height},
+        'rendered': {'frames': len(run.sequence), 'width': run.sequence.config.width,
+                     'height': run.sequence.config.height},
         'rate': run.rate,
         'frames_sent': live.play.published.get(run.image_topic, 0),
         'node_command': run.command, 'node_returncode': run.returncode,
