@@ -85,12 +85,19 @@ def run_export_onnx(args) -> int:
 
 def run_export_cache(args) -> int:
     """Build the backend cache entries of the checkpoint's networks; print what was found."""
+    import logging
+    import sys
+
     import torch
 
+    from tcsfm_ros.core.backend_cache import LOG as cache_log
     from tcsfm_ros.core.backends import BackendError, tracker_forwards
     from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
     from tcsfm_ros.core.config import ConfigError, PFTMode
 
+    handler = logging.StreamHandler(sys.stdout)  # the cache's INFO lines (a rebuilt entry)
+    cache_log.addHandler(handler)
+    level, cache_log.level = cache_log.level, logging.INFO
     try:
         checkpoint = load_checkpoint(args.checkpoint, args.preset)
         config = checkpoint.run_config.with_overrides({
@@ -105,6 +112,9 @@ def run_export_cache(args) -> int:
     except (CheckpointError, ConfigError, BackendError, OSError) as error:
         print(f'tcsfm export: {error}')
         return 2
+    finally:
+        cache_log.removeHandler(handler)
+        cache_log.setLevel(level)
     if not any('cache' in info for info in what.values()):
         print(f'tcsfm export: inference.backend {args.backend} runs torch here (no onnxruntime '
               'or openvino extra installed): torch needs no cache')

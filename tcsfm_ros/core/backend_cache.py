@@ -37,8 +37,8 @@ import logging
 import os
 from pathlib import Path
 import platform
-import tempfile
 from typing import Callable, Dict, Mapping, Optional, Tuple
+import uuid
 
 #: The layout version: a change of the entries' format or of what is exported bumps it.
 CACHE_FORMAT = 1
@@ -137,8 +137,13 @@ def entry_key(fields: Mapping[str, object]) -> str:
 
 
 def _write_atomically(folder: Path, name: str, data: bytes) -> None:
-    """Write ``data`` to ``folder/name`` via a temporary file in ``folder`` + ``os.replace``."""
-    handle, temp = tempfile.mkstemp(dir=folder, prefix=f'.{name}.', suffix='.tmp')
+    """Write ``data`` to ``folder/name`` via a temporary file in ``folder`` + ``os.replace``.
+
+    The file's mode follows the umask (a cache built into a robot's image by one user is
+    readable by the node's).
+    """
+    temp = str(folder / f'.{name}.{uuid.uuid4().hex}.tmp')
+    handle = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(handle, 'wb') as stream:
             stream.write(data)

@@ -13,6 +13,7 @@ import dataclasses
 import importlib.util
 import json
 import logging
+import os
 
 import numpy as np
 import pytest
@@ -227,6 +228,11 @@ def test_tcsfm_export_cache_prebuilds_what_the_tracker_reads(tmp_path, capsys, m
     tracker = Tracker(config, loaded.networks())  # channels-last, as the node's
     hit = {'onnx': 'not read', 'openvino': 'hit'}
     assert _found(tracker) == {'depth': hit, 'egomotion': hit}
+    folder, record = _entry_files(cache, 'openvino')[0]
+    _truncate(folder / record['files']['compiled']['file'])
+    assert main(argv) == 0  # the rebuilt entry's INFO line is printed
+    out = capsys.readouterr().out
+    assert out.count('is truncated') == 1 and 'openvino rebuilt' in out
     assert main(['export', str(checkpoint), '--cache', '--cache-dir', 'none']) == 2
     assert main(['export', str(checkpoint)]) == 2  # neither --out nor --cache
     assert '--out is required' in capsys.readouterr().out
@@ -268,6 +274,9 @@ def test_store_is_atomic_and_load_checks_every_file(tmp_path):
     folder = cache.store(fields, {'a': b'12345', 'b': b'xyz'})
     stored = [MANIFEST, f'a.{_digest(b"12345")}', f'b.{_digest(b"xyz")}']
     assert sorted(p.name for p in folder.iterdir()) == sorted(stored)  # no temporary files
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert (folder / stored[1]).stat().st_mode & 0o777 == 0o666 & ~umask  # not 0600
     assert cache.load(fields, 'test entry') == ({'a': b'12345', 'b': b'xyz'}, 'hit')
     (folder / MANIFEST).unlink()  # as after an interrupted write
     assert cache.load(fields, 'test entry') == (None, 'rebuilt')
