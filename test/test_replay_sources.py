@@ -109,7 +109,8 @@ def test_metrics_and_report_count_the_sources_of_a_geometric_replay(inputs):
 
 def test_with_the_geometry_off_every_frame_is_the_networks(inputs):
     bag, checkpoint, folder = inputs
-    metrics = _cli(bag, checkpoint, folder / 'off', [])
+    # Our checkpoints run the geometry (Config.run_defaults): turned off by name.
+    metrics = _cli(bag, checkpoint, folder / 'off', ['geometry.mode=off', 'geometry.step=network'])
     assert metrics['config']['geometry']['mode'] == 'off'
     assert metrics['rotation_sources'] == {'network': FRAMES}
     assert metrics['step_sources'] == {'first_frame': 1, 'network': FRAMES - 1}

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from tcsfm_ros.core.config_model import ConfigError
-from tcsfm_ros.core.geometric import (direction_angle_deg, FALLBACKS, GeometricStage,
-                                      GeometryConfig, rotation_angle_deg, SOURCE_GEOMETRY,
+from tcsfm_ros.core.geometric import (FALLBACKS, GeometricStage, GeometryConfig,
+                                      SOURCE_GEOMETRY,
                                       SOURCE_GEOMETRY_ROTATION, SOURCE_NETWORK,
                                       SOURCE_STANDING)
+from tcsfm_ros.core.motion import angle_between_deg, rotation_angle_deg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import synthetic_scenes as scenes  # noqa: E402,I100
@@ -43,7 +44,7 @@ def _run(sequence, images, priors):
 def _errors(answers, truths):
     """Return ``(rotation errors deg, direction errors deg)`` of geometric answers."""
     rotation = [rotation_angle_deg(a.rotation.T @ t[:3, :3]) for a, t in zip(answers, truths)]
-    direction = [direction_angle_deg(a.direction, t[:3, 3]) for a, t in zip(answers, truths)]
+    direction = [angle_between_deg(a.direction, t[:3, 3]) for a, t in zip(answers, truths)]
     return np.array(rotation), np.array(direction)
 
 

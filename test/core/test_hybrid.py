@@ -17,8 +17,9 @@ import torch
 
 from tcsfm_ros.core.config import (Config, EgomotionConfig, InferenceConfig, ModelConfig,
                                    Parameterisation, ScaleConfig)
-from tcsfm_ros.core.geometric import GeometryConfig, rotation_angle_deg
+from tcsfm_ros.core.geometric import GeometryConfig
 from tcsfm_ros.core.hybrid import HybridMotion, STEP_SOURCES
+from tcsfm_ros.core.motion import rotation_angle_deg
 from tcsfm_ros.core.preprocess import network_input
 from tcsfm_ros.core.tracker import Tracker
 
