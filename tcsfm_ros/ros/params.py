@@ -171,8 +171,9 @@ def load_model(params: NodeParameters, warn: Callable[[str], None],
         path = str(found)
         # The default must not pass for a model of the robot's camera: say what it is.
         warn(f'model_path not set: using the shipped model {path}, trained on synthetic '
-             'images only (for the demo and tests); it gives no usable odometry or depth on '
-             'a real camera. Set model_path to a model trained on your camera (tcsfm train) '
+             'images only (for the demo and tests); on a real camera its depth and its own '
+             'motion are not usable (the pose comes from the geometric stage, the network is '
+             'only its prior). Set model_path to a model trained on your camera (tcsfm train) '
              "or the authors' best_model.pt with model_preset:=authors_kitti")
     checkpoint = load_checkpoint(path, params.model_preset or None)
     info(f'model {path} ({checkpoint.metadata.get("source_format")})')
