@@ -25,15 +25,10 @@ $(STAMP): $(VPY) setup.py setup.cfg package.xml
 
 # DDS sends discovery traffic on every interface, so the whole test run happens inside a
 # loopback-only network namespace with its own ROS_DOMAIN_ID (100..199, from the shell's pid).
-# ONEDNN_MAX_CPU_ISA=AVX2: the float32 conformance references (shared/reference) and the
-# fixed-seed overfit thresholds were made with oneDNN's AVX2 convolutions; on a CPU with
-# AVX-512 its other kernels round differently, beyond the references' float32 tolerances after
-# 3-4 feedback passes (measured 9.3e-5 against 5e-6; docs/testing.md). The float64 checks are
-# exact on any CPU; the package itself never sets it.
 test: venv
 	unshare -rn sh -c 'ip link set lo up && \
 		ROS_DOMAIN_ID=$$(( $$$$ % 100 + 100 )) RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
-		ONEDNN_MAX_CPU_ISA=AVX2 $(VPY) -m pytest -q test'
+		$(VPY) -m pytest -q test'
 
 # The demo talks DDS (vo_node as its own process, the bag played into it): like the tests it
 # runs in a loopback-only network namespace, with its own ROS_DOMAIN_ID (200..229 from the
