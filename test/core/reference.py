@@ -1,5 +1,6 @@
 """Reference fills and inputs of ``shared/reference/README.md`` §3, for conformance tests."""
 
+import contextlib
 import importlib.util
 import json
 from pathlib import Path
@@ -11,6 +12,8 @@ from tcsfm_ros.evaluation.reference_weights import (fill_b_state_dict,  # noqa: 
 
 
 _CONFTEST = None
+#: torch runs AVX-512 code on this CPU (see :func:`reference_kernels`).
+_AVX512 = torch.backends.cpu.get_cpu_capability().startswith('AVX512')
 
 
 def conftest_module():
@@ -47,3 +50,22 @@ def reference_images(height: int, width: int, dtype=torch.float64):
     target = 0.5 + 0.4 * torch.sin(0.11 * x + 0.07 * y + c)
     source = 0.5 + 0.4 * torch.sin(0.11 * (x + 2) + 0.07 * y + c)
     return target[None].to(dtype), source[None].to(dtype)
+
+
+@contextlib.contextmanager
+def reference_kernels():
+    """Return a context in which torch's convolutions round as the references' did.
+
+    The float32 references and their recommended tolerances (``shared/reference/README.md``)
+    hold for torch's own convolutions and oneDNN's AVX2 ones, not for oneDNN's AVX-512 kernels:
+    on an AVX-512 AMD EPYC they moved the pose after 3-4 feedback passes by 9.3e-5 against a
+    tolerance of 5e-6 (the failure reproduced at 53960f3; ``ONEDNN_MAX_CPU_ISA=AVX2`` or oneDNN
+    off made it pass). On a CPU where torch runs AVX-512 code oneDNN is off inside the context;
+    elsewhere nothing changes. The package itself never changes the kernels.
+    """
+    previous = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = previous and not _AVX512
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = previous

@@ -1,6 +1,8 @@
 """The full objective learns: an overfit to one rendered pair, from fresh or trained weights."""
 
 import dataclasses
+from pathlib import Path
+import sys
 
 import pytest
 import torch
@@ -15,6 +17,9 @@ from tcsfm_ros.data.street import StreetScene
 from tcsfm_ros.shipped_model import find_shipped_model
 from tcsfm_ros.training.overfit import (CAUSAL_MOTION, ExactDisparity, KITTI_00, overfit_pair,
                                         OverfitSettings, pose_errors)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
+from reference import reference_kernels  # noqa: E402,I100
 
 
 @pytest.fixture(scope='module')
@@ -109,8 +114,11 @@ def test_with_the_exact_depth_the_egomotion_network_learns_the_motion(seed):
     base = OverfitSettings()
     config = dataclasses.replace(base.config, loss=dataclasses.replace(base.config.loss,
                                                                        automask=False))
-    result = overfit_pair(OverfitSettings(seed=seed, motion=CAUSAL_MOTION, exact_depth=True,
-                                          config=config))
+    # Measured with torch's own and oneDNN's AVX2 convolutions; with oneDNN's AVX-512 kernels
+    # seed 2 ends at 0.0085 rad (the threshold 0.0030): test/core/reference.reference_kernels.
+    with reference_kernels():
+        result = overfit_pair(OverfitSettings(seed=seed, motion=CAUSAL_MOTION, exact_depth=True,
+                                              config=config))
     first, last = result.history[0], result.history[-1]
     assert last.photometric <= 0.3 * first.photometric
     assert last.rotation_error_rad <= 0.1 * first.rotation_error_rad

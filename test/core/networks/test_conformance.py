@@ -22,7 +22,8 @@ from tcsfm_ros.core.networks.egomotion import EgomotionNetwork
 from tcsfm_ros.core.objective import self_supervised_objective
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from reference import fill_b_state_dict, load_json, reference_images  # noqa: E402,I100
+from reference import (fill_b_state_dict, load_json, reference_images,  # noqa: E402,I100
+                       reference_kernels)
 
 LAYOUT = load_json('tcsfm_checkpoint_layout.json')
 GOLDEN = load_json('tcsfm_golden_outputs.json')
@@ -64,7 +65,7 @@ class Case:
         depth_net, pose_net = _networks(dtype)
         target, source = reference_images(height, width, dtype)
         k = torch.tensor(GOLDEN['inputs']['sizes'][size]['K'], dtype=dtype)[None]
-        with torch.no_grad():
+        with torch.no_grad(), reference_kernels():  # reference.reference_kernels: why
             self.sigma_t = depth_net(target)
             _, self.depth_t = disparity_to_depth(self.sigma_t, MIN_DEPTH, MAX_DEPTH)
             self.sigma_s = depth_net(source)
