@@ -348,6 +348,8 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
     report = (out / 'eval.md').read_text()
     assert result['modes'] == ['1/1', '4/4', '4/4+PFT']
     assert result['models']['1']['trained_iterations'] == 1
+    # One sequence is named once ('sequences 06; 06: 51 frames', not 'sequences 06, 06: ...').
+    assert '## KITTI odometry (sequences 06; ' in report, report[:3000]
     heldout = result['heldout']
     assert heldout['config_hash'] == load_heldout(settings).config_hash()
     full, subset = heldout['full'], heldout['subset']

@@ -25,8 +25,8 @@ def write_report(result, out: Path):
         data = result['kitti']
         lengths = ', '.join(f'{s} {v:.1f} m' for s, v in data['path_length_m'].items())
         lines += _dataset_section(
-            result, f'KITTI odometry (sequences {", ".join(data["sequences"])}, '
-            f'{subset_text(data["full"])} frames, grey camera 0 replicated to RGB: out of '
+            result, f'KITTI odometry (sequences {", ".join(data["sequences"])}; '
+            f'{subset_text(data["full"])} frames; grey camera 0 replicated to RGB: out of '
             f'distribution for a colour model; {lengths})', data, False, '')
     if 'lidar' in result:
         lines += _lidar_section(result['lidar'])
