@@ -23,7 +23,7 @@ in the camera frame). numpy float64, metres, radians unless a name says ``_deg``
 """
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields as dataclass_fields
 import math
 import time
 from typing import Dict, Optional
@@ -51,8 +51,11 @@ MIN_GROUND_SHARE = 0.2
 
 
 @dataclass
-class HybridFields:
-    """The Estimate fields of the hybrid stage for one frame (see :class:`HybridMotion`).
+class MotionSources:
+    """Where one frame's motion came from: the source fields every Estimate carries.
+
+    :class:`~tcsfm_ros.core.tracker.Estimate` extends this record (one declaration of the
+    fields); :class:`HybridMotion` fills it, the tracker fills it for the network alone.
 
     Attributes:
         rotation_source: ``geometry``, ``geometry_rotation_only``, ``standing``, ``network``
@@ -79,9 +82,9 @@ class HybridFields:
     road_pitch_deg: float = float('nan')
     road_region: str = ''
 
-    def as_dict(self) -> Dict[str, object]:
-        """Return the fields by name (the Estimate's keyword arguments)."""
-        return dict(self.__dict__)
+    def source_fields(self) -> Dict[str, object]:
+        """Return the source fields by name (the Estimate's keyword arguments)."""
+        return {f.name: getattr(self, f.name) for f in dataclass_fields(MotionSources)}
 
 
 def road_corridor(k: np.ndarray, width: int, height: int, normal: np.ndarray,
@@ -174,7 +177,7 @@ class HybridMotion:
                network_camera_T_previous: np.ndarray, scale: float, scale_source: str,
                refined: bool, depth_m: Optional[np.ndarray], k_network: np.ndarray,
                ground_mask: Optional[np.ndarray], timings: Optional[Dict[str, float]] = None):
-        """Return ``(camera_T_previous [4,4] m, HybridFields)`` of a frame after the first.
+        """Return ``(camera_T_previous [4,4] m, MotionSources)`` of a frame after the first.
 
         Args:
             image: ``[H,W,3]`` RGB or ``[H,W]`` grey uint8 at the input size (None unless
@@ -195,7 +198,7 @@ class HybridMotion:
         network = np.asarray(network_camera_T_previous, np.float64).copy()
         network[:3, 3] *= scale
         network_source = SOURCE_REFINED if refined else SOURCE_NETWORK
-        fields = HybridFields(rotation_source=network_source, direction_source=network_source)
+        fields = MotionSources(rotation_source=network_source, direction_source=network_source)
         grey = grey_image(image) if image is not None and self.needs_images else None
         geometric = None
         timings = {} if timings is None else timings
@@ -238,7 +241,7 @@ class HybridMotion:
 
     def _step(self, grey, k_input, rotation, direction, network_step, scale_source,
               geometric: Optional[GeometricMotion], depth_m, k_network, ground_mask,
-              fields: HybridFields):
+              fields: MotionSources):
         """Return ``(step length m, its source)`` with the fallbacks of the module docstring."""
         mode = self.config.step
         if mode == 'road' and self._previous_grey is not None and grey is not None:

@@ -39,7 +39,7 @@ from tcsfm_ros.core.coupling import (average_forward_inverse, forward_inverse_eg
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import WarpConvention
-from tcsfm_ros.core.hybrid import HybridFields, HybridMotion
+from tcsfm_ros.core.hybrid import HybridMotion, MotionSources
 from tcsfm_ros.core.motion import MotionPrior
 from tcsfm_ros.core.networks.depth import disparity_to_depth, flip_post_process
 from tcsfm_ros.core.pft import DepthFineTuner
@@ -74,8 +74,8 @@ def _check_dtype(device: torch.device, dtype: torch.dtype) -> None:
                            f'inference.dtype=float32 or another device') from None
 
 
-@dataclass
-class Estimate:
+@dataclass(kw_only=True)  # keyword fields: the required ones follow the sources' defaults
+class Estimate(MotionSources):
     """What the tracker knows after one frame (lengths in m, angles in rad).
 
     Attributes:
@@ -112,17 +112,11 @@ class Estimate:
             large sideways or backward component of the estimate).
         motion_contradictions: such frames since the tracker (re)started.
         motion_reverse: ``nonholonomic`` is moving backwards (``motion.allow_reverse``).
-        rotation_source, direction_source: where the rotation and the translation direction
-            came from: ``network``, ``refined_network``, ``geometry``,
-            ``geometry_rotation_only`` (rotation only) or ``standing`` (zero motion);
-            :mod:`tcsfm_ros.core.hybrid`.
-        step_source: where the step length came from: ``network``, ``road``,
-            ``triangulated``, ``previous``, ``standing`` or ``first_frame``.
-        geometry_fallback: why the geometric stage was not used ('' when it was, or off).
-        geometry_tracks, geometry_inliers: tracked corners and essential-matrix inliers.
-        geometry_parallax_px: median rotation-compensated track motion (input px; NaN).
-        road_pitch_deg: the road step's pitch correction of the road normal (deg; NaN).
-        road_region: the road step's pixels: ``ground`` or ``corridor`` ('' when unused).
+
+    And where the motion came from, the fields of
+    :class:`~tcsfm_ros.core.hybrid.MotionSources` (``rotation_source``, ``direction_source``,
+    ``step_source``, ``geometry_fallback``, ``geometry_tracks``, ``geometry_inliers``,
+    ``geometry_parallax_px``, ``road_pitch_deg``, ``road_region``).
 
     """
 
@@ -147,15 +141,6 @@ class Estimate:
     motion_contradiction: bool = False
     motion_contradictions: int = 0
     motion_reverse: bool = False
-    rotation_source: str = 'network'
-    direction_source: str = 'network'
-    step_source: str = 'first_frame'
-    geometry_fallback: str = ''
-    geometry_tracks: int = 0
-    geometry_inliers: int = 0
-    geometry_parallax_px: float = float('nan')
-    road_pitch_deg: float = float('nan')
-    road_region: str = ''
 
 
 @dataclass
@@ -372,14 +357,14 @@ class Tracker:
         if previous is None and self._hybrid is not None:
             self._hybrid.start(frame.image_input, frame.k_input)
             if self._hybrid.stage is not None:
-                hybrid = HybridFields(geometry_fallback='first_frame').as_dict()
+                hybrid = MotionSources(geometry_fallback='first_frame').source_fields()
         if previous is not None:
             camera_T_previous, quality, refined = self._motion(frame, previous, depth, timings)
             camera_T_previous = camera_T_previous.double().cpu().numpy()
             if self._hybrid is None:
                 camera_T_previous[:3, 3] *= scale
                 source = 'refined_network' if refined.get('refine_applied') else 'network'
-                hybrid = HybridFields(source, source, 'network').as_dict()
+                hybrid = MotionSources(source, source, 'network').source_fields()
             else:
                 start = time.perf_counter()
                 camera_T_previous, fields = self._hybrid.motion(
@@ -387,7 +372,7 @@ class Tracker:
                     bool(refined.get('refine_applied')),
                     (depth[0, 0] * scale).double().cpu().numpy(),
                     frame.k[0].double().cpu().numpy(), ground_mask, timings)
-                hybrid = fields.as_dict()
+                hybrid = fields.source_fields()
                 timings['geometry'] = 1e3 * (time.perf_counter() - start)
             previous_T_camera = se3.inverse(torch.from_numpy(camera_T_previous)).numpy()
             # The motion prior (motion.model) acts on the final metric motion, after PFT
