@@ -3,15 +3,10 @@
 import json
 
 import pytest
-import torch
 
 from tcsfm_ros.cli.main import main
-from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
-from tcsfm_ros.core.config import Config, EgomotionConfig, ModelConfig
+from tcsfm_ros.core.config import Config
 from tcsfm_ros.evaluation.protocol import EvalError, Mode, parse_modes
-
-TINY_MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=8,
-                         egomotion_channels=(8, 8, 16, 16, 32, 32, 32))
 
 
 def test_the_five_modes_of_issue_22_parse_side_by_side():
@@ -48,15 +43,6 @@ def test_refine_sets_the_core_refinement_and_nothing_else():
     config = Config().with_overrides(overrides)  # the key of the core (issue 22)
     assert config.egomotion.refine == 'photometric'
     assert Config().egomotion.refine == 'off'
-
-
-@pytest.fixture(scope='module')
-def tiny_model(tmp_path_factory):
-    torch.manual_seed(4)
-    config = Config(model=TINY_MODEL, egomotion=EgomotionConfig(iterations=4))
-    path = tmp_path_factory.mktemp('models') / 'tiny_4iter.pt'
-    save_checkpoint(path, config, *build_networks(config.model), {'step': 0})
-    return path
 
 
 def test_tcsfm_eval_shows_refine_beside_the_plain_mode(tiny_model, shared_data_dir, tmp_path):

@@ -7,29 +7,15 @@ resolution) with a tiny random model; ``geometry.mode: essential`` with the road
 import json
 
 import pytest
-import torch
 
 from tcsfm_ros.cli.main import main
-from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
-from tcsfm_ros.core.config import Config, EgomotionConfig, ModelConfig
 from tcsfm_ros.core.sources import COUNT_KEYS, count_values, SOURCE_FIELDS
 from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
 from tcsfm_ros.evaluation.protocol.tables import sources_table
 from tcsfm_ros.evaluation.runner import track_sequence
 
-TINY_MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=8,
-                         egomotion_channels=(8, 8, 16, 16, 32, 32, 32))
 GEOMETRY = {'geometry.mode': 'essential', 'geometry.step': 'road'}
 FRAMES = 8
-
-
-@pytest.fixture(scope='module')
-def tiny_model(tmp_path_factory):
-    torch.manual_seed(4)
-    config = Config(model=TINY_MODEL, egomotion=EgomotionConfig(iterations=4))
-    path = tmp_path_factory.mktemp('models') / 'tiny_4iter.pt'
-    save_checkpoint(path, config, *build_networks(config.model), {'step': 0})
-    return path
 
 
 @pytest.fixture(scope='module')
