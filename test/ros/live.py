@@ -1,6 +1,7 @@
 """Play a bag into an in-process ``vo_node`` over DDS and collect its odometry (ROS tests).
 
-A plain module shared by the equivalence tests (pytest's conftest is not importable).
+A plain module shared by the equivalence tests (pytest's conftest is not importable), with the
+synthetic bag and tiny checkpoint they play.
 """
 
 import time
@@ -17,6 +18,29 @@ from tcsfm_ros.ros.spinning import Spinner
 from tcsfm_ros.ros.vo_node import VoNode
 
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def synthetic_bag_and_checkpoint(folder, frames: int, width: int, height: int, model,
+                                 what: str):
+    """Write a synthetic drive bag (seed 3) and a checkpoint of ``model`` (weights of seed 0).
+
+    Returns ``(bag folder, checkpoint path)`` under ``folder``; ``what`` goes into the
+    checkpoint's metadata.
+    """
+    import torch
+
+    from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
+    from tcsfm_ros.core.config import Config
+    from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence
+    from tcsfm_ros.data.synthetic.bag import write_synthetic_bag
+    bag = folder / 'synthetic'
+    write_synthetic_bag(SyntheticSequence(3, SyntheticConfig(frames=frames, width=width,
+                                                             height=height)), bag)
+    torch.manual_seed(0)
+    checkpoint = folder / 'tiny.pt'
+    save_checkpoint(checkpoint, Config(model=model), *build_networks(model),
+                    metadata={'what': what})
+    return bag, checkpoint
 
 
 def odometry_pose(msg) -> np.ndarray:

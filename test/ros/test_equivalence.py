@@ -11,14 +11,11 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from live import odometry_pose, play_into_node  # noqa: E402,I100 (after the importorskip)
-import torch  # noqa: E402
+from live import (odometry_pose, play_into_node,  # noqa: E402,I100 (after the importorskip)
+                  synthetic_bag_and_checkpoint)
 
-from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402
-from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
+from tcsfm_ros.core.config import ModelConfig  # noqa: E402
 from tcsfm_ros.data.bags import BagReader  # noqa: E402
-from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa: E402
-from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
 
 HEIGHT, WIDTH, FRAMES = 64, 192, 20
@@ -30,13 +27,8 @@ MODEL = ModelConfig(image_height=HEIGHT, image_width=WIDTH, encoder_width=16,
 def inputs(tmp_path_factory):
     """Return a synthetic bag and a checkpoint (fixed random weights of the tiny model)."""
     folder = tmp_path_factory.mktemp('equivalence')
-    bag = folder / 'synthetic'
-    write_synthetic_bag(SyntheticSequence(3, SyntheticConfig(frames=FRAMES, width=WIDTH,
-                                                             height=HEIGHT)), bag)
-    torch.manual_seed(0)
-    checkpoint = folder / 'tiny.pt'
-    save_checkpoint(checkpoint, Config(model=MODEL), *build_networks(MODEL),
-                    metadata={'what': 'fixed random weights for the equivalence test'})
+    bag, checkpoint = synthetic_bag_and_checkpoint(folder, FRAMES, WIDTH, HEIGHT, MODEL,
+                                                   'fixed random weights for the equivalence test')
     return bag, checkpoint, folder
 
 

@@ -22,18 +22,15 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402,I100 (after the importorskip)
+from live import synthetic_bag_and_checkpoint  # noqa: E402,I100
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-import torch  # noqa: E402
 
-from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402
-from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
+from tcsfm_ros.core.config import ModelConfig  # noqa: E402
 from tcsfm_ros.core.session import LOST_QUALITY, pose_covariance  # noqa: E402
 from tcsfm_ros.core.sources import COUNT_KEYS, sources_summary  # noqa: E402
-from tcsfm_ros.data.synthetic import SyntheticConfig, SyntheticSequence  # noqa: E402
-from tcsfm_ros.data.synthetic.bag import write_synthetic_bag  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
 from tcsfm_ros.ros.diagnostics import SourceTally  # noqa: E402
 from tcsfm_ros.ros.play import play  # noqa: E402
@@ -107,13 +104,8 @@ def test_tally_counts_from_two_threads_add_up():
 def inputs(tmp_path_factory):
     """Return a 640x192 synthetic bag and a checkpoint of the tiny model (fixed weights)."""
     folder = tmp_path_factory.mktemp('geometry_node')
-    bag = folder / 'synthetic'
-    write_synthetic_bag(SyntheticSequence(3, SyntheticConfig(frames=FRAMES, width=WIDTH,
-                                                             height=HEIGHT)), bag)
-    torch.manual_seed(0)
-    checkpoint = folder / 'tiny.pt'
-    save_checkpoint(checkpoint, Config(model=MODEL), *build_networks(MODEL),
-                    metadata={'what': 'fixed random weights for the geometry node test'})
+    bag, checkpoint = synthetic_bag_and_checkpoint(
+        folder, FRAMES, WIDTH, HEIGHT, MODEL, 'fixed random weights for the geometry node test')
     return bag, checkpoint, folder
 
 
