@@ -35,6 +35,7 @@ from tcsfm_ros.core.geometric import (GeometricMotion, GeometricStage, GeometryC
                                       grey_image, SOURCE_GEOMETRY, SOURCE_GEOMETRY_ROTATION,
                                       SOURCE_NETWORK, SOURCE_REFINED, SOURCE_STANDING)
 from tcsfm_ros.core.road_step import direction_along_road, normal_along_travel, road_step
+from tcsfm_ros.core.two_view import triangulate
 
 #: ``Estimate.step_source`` values.
 STEP_SOURCES = ('network', 'road', 'triangulated', 'previous', 'standing', 'first_frame')
@@ -320,12 +321,7 @@ def triangulated_step(geometric: GeometricMotion, rotation: np.ndarray, directio
     k_inv = np.linalg.inv(k_input)
     previous_n = (k_inv @ np.c_[geometric.previous_px, np.ones(len(geometric.previous_px))].T)
     current_n = (k_inv @ np.c_[geometric.current_px, np.ones(len(geometric.current_px))].T)
-    projection0 = np.hstack([np.eye(3), np.zeros((3, 1))])
-    projection1 = np.hstack([rotation, direction.reshape(3, 1)])
-    points = cv2.triangulatePoints(projection0, projection1, previous_n[:2], current_n[:2])
-    with np.errstate(divide='ignore', invalid='ignore'):
-        xyz = points[:3] / points[3]
-    depth_unit = (rotation @ xyz + direction.reshape(3, 1))[2]
+    _, depth_unit = triangulate(rotation, direction, previous_n[:2].T, current_n[:2].T)
     pixels = (k_network @ current_n)[:2]
     cols, rows = np.round(pixels).astype(int)
     height, width = depth_m.shape

@@ -241,7 +241,10 @@ class Tracker:
                 prepared.was_mono)
 
     def _scale(self, depth_units: torch.Tensor, k: torch.Tensor):
-        """Return ``(scale m/unit, its source, [h,w] bool ground pixels or None)``."""
+        """Return ``(scale m/unit, its source, [h,w] bool ground pixels or None)``.
+
+        The ground pixels only when the road step takes its road from them.
+        """
         cfg, unit = self.config.scale, self.config.model.depth_unit_m
         ground = None
         if (cfg.mode is ScaleMode.CAMERA_HEIGHT or self._observer is not None
@@ -251,7 +254,9 @@ class Tracker:
             ground = estimate_camera_height(depth_units, k, self._up, cfg.max_ground_angle_deg,
                                             cfg.min_ground_pixels, cfg.ground_normals)
             self._observe('scale', ground=ground)
-        mask = None if ground is None else ground.ground_mask[0, 0].cpu().numpy()
+        mask = None  # the road step's ground pixels, only when it asks for them
+        if ground is not None and self._hybrid is not None and self._hybrid.needs_ground:
+            mask = ground.ground_mask[0, 0].cpu().numpy()
         if cfg.mode is ScaleMode.NETWORK:
             return unit, 'network', mask
         if cfg.mode is ScaleMode.FIXED:
@@ -352,6 +357,7 @@ class Tracker:
         scale, scale_source, ground_mask = self._scale(depth, frame.k)
         timings['scale'] = 1e3 * (time.perf_counter() - start)
 
+        depth_m = (depth[0, 0] * scale).float().cpu().numpy()  # the Estimate's, the step's
         previous_T_camera = np.eye(4)
         quality, refined, motion, hybrid = float('nan'), {}, {}, {}
         if previous is None and self._hybrid is not None:
@@ -369,8 +375,7 @@ class Tracker:
                 start = time.perf_counter()
                 camera_T_previous, fields = self._hybrid.motion(
                     frame.image_input, frame.k_input, camera_T_previous, scale, scale_source,
-                    bool(refined.get('refine_applied')),
-                    (depth[0, 0] * scale).double().cpu().numpy(),
+                    bool(refined.get('refine_applied')), depth_m,
                     frame.k[0].double().cpu().numpy(), ground_mask, timings)
                 hybrid = fields.source_fields()
                 timings['geometry'] = 1e3 * (time.perf_counter() - start)
@@ -384,7 +389,7 @@ class Tracker:
         estimate = Estimate(
             stamp_ns=frame.stamp_ns, index=self._processed, odom_T_base=odom_T_base,
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
-            depth=(depth[0, 0] * scale).float().cpu().numpy(), intrinsics=frame.intrinsics,
+            depth=depth_m, intrinsics=frame.intrinsics,
             scale=scale, scale_source=scale_source, quality=quality,
             was_mono=frame.was_mono, timings_ms=timings, **refined, **motion, **hybrid)
         self._processed += 1

@@ -113,12 +113,23 @@ def essential_solutions(essential: np.ndarray) -> Iterator[Tuple[np.ndarray, np.
                 yield rotation, sign * t.reshape(3)
 
 
-def in_front(rotation, translation, previous_n, current_n) -> np.ndarray:
-    """Return ``[N]`` bool: the triangulated point lies in front of both cameras."""
+def triangulate(rotation: np.ndarray, translation: np.ndarray, previous_n: np.ndarray,
+                current_n: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``(xyz [3,N]`` in the previous frame, ``[N]`` depth in the current one``)``.
+
+    Linear triangulation (OpenCV) of ``[N,2]`` normalised correspondences seen from the
+    identity and from ``[R | t]`` (``translation`` ``[3]``, its length the baseline's unit);
+    non-finite where the rays are parallel.
+    """
     projection0 = np.hstack([np.eye(3), np.zeros((3, 1))])
     projection1 = np.hstack([rotation, translation.reshape(3, 1)])
     points = cv2.triangulatePoints(projection0, projection1, previous_n.T, current_n.T)
     with np.errstate(divide='ignore', invalid='ignore'):
         xyz = points[:3] / points[3]
-    depth1 = (rotation @ xyz + translation.reshape(3, 1))[2]
+    return xyz, (rotation @ xyz + translation.reshape(3, 1))[2]
+
+
+def in_front(rotation, translation, previous_n, current_n) -> np.ndarray:
+    """Return ``[N]`` bool: the triangulated point lies in front of both cameras."""
+    xyz, depth1 = triangulate(rotation, translation, previous_n, current_n)
     return (xyz[2] > 0) & (depth1 > 0) & np.isfinite(xyz).all(axis=0)
