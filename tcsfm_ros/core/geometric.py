@@ -185,6 +185,8 @@ class GeometricMotion:
         motion_px: median raw track motion (input px; NaN if unknown).
         previous_px, current_px: ``[N,2]`` the inlier correspondences (input px), for the
             step length; empty unless ``geometry``.
+        essential_inliers: ``[tracks]`` bool, the tracks the robust estimator kept (the
+            tracker drops the others); None before an essential matrix was estimated.
 
     """
 
@@ -198,6 +200,7 @@ class GeometricMotion:
     motion_px: float = float('nan')
     previous_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     current_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    essential_inliers: Optional[np.ndarray] = None
 
 
 def grey_image(image: np.ndarray) -> np.ndarray:
@@ -350,10 +353,9 @@ class GeometricStage:
         if prior_camera_T_previous is None:
             self.tracker.top_up()
             return GeometricMotion(SOURCE_NETWORK, 'first_frame')
-        self._keep = None  # set by _solve once the essential matrix has inliers
         result = self._solve(previous_px, current_px, k, scale,
                              np.asarray(prior_camera_T_previous, np.float64))
-        self.tracker.top_up(self._keep)
+        self.tracker.top_up(result.essential_inliers)
         self._last_rotation = (result.rotation if result.rotation is not None
                                else np.asarray(prior_camera_T_previous, np.float64)[:3, :3])
         return result
@@ -378,7 +380,6 @@ class GeometricStage:
             return GeometricMotion(SOURCE_NETWORK, 'no_solution', tracks=tracks,
                                    motion_px=motion_px)
         inlier = mask.reshape(-1).astype(bool)
-        self._keep = inlier
         k_inv = np.linalg.inv(k)
         previous_n = (k_inv @ np.c_[previous_px, np.ones(tracks)].T)[:2].T[inlier]
         current_n = (k_inv @ np.c_[current_px, np.ones(tracks)].T)[:2].T[inlier]
@@ -400,7 +401,7 @@ class GeometricStage:
         derotated = derotated_motion_px(previous_px[inlier], current_px[inlier], k, rotation)
         parallax_px = float(np.median(derotated)) / scale
         common = {'tracks': tracks, 'inliers': count, 'parallax_px': parallax_px,
-                  'motion_px': motion_px}
+                  'motion_px': motion_px, 'essential_inliers': inlier}
         if count < cfg.min_inliers:
             return GeometricMotion(SOURCE_NETWORK, 'few_inliers', **common)
         if rotation_angle_deg(rotation.T @ prior_rotation) > cfg.max_prior_rotation_deg:
