@@ -53,9 +53,9 @@ def inner(spec_path: str) -> int:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CameraInfo, Image
 
-    from tcsfm_ros.evaluation.bench.timing import texture_frames
+    from tcsfm_ros.bench.timing import texture_frames
     from tcsfm_ros.ros.bench_node import _messages
-    from tcsfm_ros.evaluation.bench.node import node_camera, NODE_IMAGE_SIZE
+    from tcsfm_ros.bench.node import node_camera, NODE_IMAGE_SIZE
     from tcsfm_ros.ros.spinning import Spinner
     spec = json.loads(Path(spec_path).read_text())
     reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -29,7 +29,7 @@ def run(backend: str, frames: int) -> dict:
     from tcsfm_ros.core.checkpoint import load_checkpoint
     from tcsfm_ros.core.geometry.camera import Intrinsics
     from tcsfm_ros.core.tracker import Tracker
-    from tcsfm_ros.evaluation.bench.timing import KITTI_INTRINSICS, KITTI_SIZE
+    from tcsfm_ros.bench.timing import KITTI_INTRINSICS, KITTI_SIZE
     torch.set_num_threads(2)
     checkpoint = load_checkpoint(MODEL)
     config = checkpoint.run_config.with_overrides({'inference.backend': backend})

@@ -5,14 +5,14 @@ of kiss-icp's pipeline and its two front ends), so the live node and the replay 
 cannot drift apart. Per frame:
 
 1. the camera model: :meth:`FramePipeline.set_camera` builds an
-   :class:`~tcsfm_ros.data.undistort.Undistorter` from CameraInfo fields and caches it while
+   :class:`~tcsfm_ros.camera.undistort.Undistorter` from CameraInfo fields and caches it while
    K, P, D, R, the distortion model and the size do not change; an unusable CameraInfo
    (non-finite K, P, R or D, no usable K nor P, a distortion that does not invert over the
-   image: the one validation, in :mod:`tcsfm_ros.data.undistort`) raises ``ValueError`` and
+   image: the one validation, in :mod:`tcsfm_ros.camera.undistort`) raises ``ValueError`` and
    the last good camera stays in use;
-2. decoding (:meth:`FramePipeline.decode`: :func:`tcsfm_ros.data.images.decode_image`, the
+2. decoding (:meth:`FramePipeline.decode`: :func:`tcsfm_ros.camera.images.decode_image`, the
    decoder the bag reader uses too) and :meth:`FramePipeline.prepare`: ``mono16`` keeps its
-   high byte (:func:`~tcsfm_ros.data.images.mono16_to_mono8`), then undistortion with the
+   high byte (:func:`~tcsfm_ros.camera.images.mono16_to_mono8`), then undistortion with the
    camera current at that moment; the :class:`Frame` carries that camera from then on (a
    CameraInfo arriving while the frame waits or is tracked does not change what it is
    published with);
@@ -35,13 +35,13 @@ from typing import Any, Deque, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from tcsfm_ros.camera.images import decode_image, mono16_to_mono8
+from tcsfm_ros.camera.undistort import camera_key, CameraCache, Undistorter  # noqa: F401
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.session import (COVARIANCE_FIELDS, FAILED, LOST_QUALITY, NON_FINITE,
                                     pose_covariance, REJECTED, SKIPPED, Step, TRACKED,
                                     TrackingSession)
 from tcsfm_ros.core.tracker import Estimate, Tracker
-from tcsfm_ros.data.images import decode_image, mono16_to_mono8
-from tcsfm_ros.data.undistort import camera_key, CameraCache, Undistorter  # noqa: F401
 
 __all__ = ['camera_key', 'depth_for_message', 'FAILED', 'Frame', 'FramePipeline',
            'NON_FINITE', 'Output', 'REJECTED', 'SKIPPED', 'TRACKED', 'twist']
@@ -200,7 +200,7 @@ class FramePipeline:
 
         Row-major K (9), P (12), D, R (9; None: not given). An unchanged CameraInfo keeps the
         cached model (and its remap tables): False. An unusable one raises ``ValueError``
-        naming the problem (:class:`~tcsfm_ros.data.undistort.Undistorter`'s validation) and
+        naming the problem (:class:`~tcsfm_ros.camera.undistort.Undistorter`'s validation) and
         the last good camera stays; the same refused CameraInfo again is refused from a cache.
         """
         return self.cameras.use(k, p, d, distortion_model, width, height, r)
@@ -220,7 +220,7 @@ class FramePipeline:
     def decode(msgtype: str, msg) -> Tuple[np.ndarray, str]:
         """Decode an Image or CompressedImage (any object with their fields).
 
-        Returns ``(image, kind)`` as :func:`tcsfm_ros.data.images.decode_image` (the one decoder:
+        Returns ``(image, kind)`` as :func:`tcsfm_ros.camera.images.decode_image` (the one decoder:
         the bag reader uses it too); ``ValueError`` names what is wrong.
         """
         return decode_image(msgtype, msg)

@@ -10,9 +10,9 @@ import sys
 
 import pytest
 
+from tcsfm_ros import bench
 from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
 from tcsfm_ros.core.config import Config, EgomotionConfig, ModelConfig
-from tcsfm_ros.evaluation import bench
 
 TINY = ModelConfig(image_height=64, image_width=192, encoder_width=8,
                    egomotion_channels=(8,) * 7)
@@ -236,7 +236,7 @@ def test_unknown_sections_are_refused(tmp_path):
 
 
 def test_node_figures_known_answers():
-    from tcsfm_ros.evaluation.bench.node import node_result
+    from tcsfm_ros.bench.node import node_result
     stamps = [k * 1_000_000_000 for k in range(1, 6)]
     sustained = [10_000_000_000 + k * 100_000_000 for k in range(4)]
     raw = {'model': {}, 'bare_tracker_ms': [1.0, 2.0, 3.0],
@@ -264,7 +264,7 @@ def test_node_figures_known_answers():
 
 
 def test_verdicts_say_by_how_much():
-    from tcsfm_ros.evaluation.bench.report import _verdict
+    from tcsfm_ros.bench.report import _verdict
     assert _verdict('x', 0.2, 0.3, higher_is_better=False)['by'] == 'met'
     missed = _verdict('x', 0.45, 0.3, higher_is_better=False)
     assert not missed['met'] and missed['by'] == 'missed: 1.50x the target (50 % over)'

@@ -9,7 +9,8 @@ CORE_DIR = os.path.join(REPO_ROOT, 'tcsfm_ros', 'core')
 # Top-level modules that core must never import.
 FORBIDDEN_MODULES = {'rclpy', 'rosbags', 'tf2_ros', 'launch', 'cv_bridge'}
 # Sub-packages of tcsfm_ros that depend on core and so must not be imported by it.
-FORBIDDEN_SUBPACKAGES = {'ros', 'cli', 'training', 'evaluation', 'data'}
+FORBIDDEN_SUBPACKAGES = {'ros', 'cli', 'training', 'evaluation', 'data', 'camera', 'bench',
+                         'experiments', 'demo', 'replay', 'pipeline'}
 
 
 def _is_forbidden(module):
@@ -152,7 +153,8 @@ def test_replay_does_not_import_training():
 
 def test_evaluation_imports_no_replay_training_ros_or_cli():
     offences = _offences(_layer_sources('evaluation'),
-                         _imports_subpackage('replay', 'training', 'ros', 'cli', 'demo'))
+                         _imports_subpackage('replay', 'training', 'ros', 'cli', 'demo',
+                                             'bench', 'experiments'))
     assert not offences, ('evaluation is the metrics and protocols that replay, the CLI and '
                           'training use, never the reverse:\n' + '\n'.join(offences))
 
@@ -163,3 +165,26 @@ def test_the_frame_pipeline_is_ros_free():
                          or _imports_subpackage('ros', 'cli', 'training')(module))
     assert not offences, ('the frame pipeline is shared by the node, replay and the demo: '
                           'no ROS, CLI or training imports:\n' + '\n'.join(offences))
+
+
+def test_the_camera_room_depends_on_core_alone():
+    offences = _offences(_layer_sources('camera'), lambda module: _is_ros_runtime(module)
+                         or _imports_subpackage('data', 'training', 'evaluation', 'bench',
+                                                'experiments', 'replay', 'pipeline', 'demo',
+                                                'ros', 'cli')(module))
+    assert not offences, ('camera/ (decode, the camera model) is what the node, replay, the '
+                          'bag reader and training share: core only:\n' + '\n'.join(offences))
+
+
+def test_the_frame_pipeline_does_not_depend_on_the_dataset_loaders():
+    offences = _offences(_layer_sources('pipeline'), _imports_subpackage('data'))
+    assert not offences, ("the live path is camera/ and core/; data/ is the datasets':\n"
+                          + '\n'.join(offences))
+
+
+def test_bench_and_experiments_import_no_ros_and_no_cli():
+    for room in ('bench', 'experiments'):
+        offences = _offences(_layer_sources(room), lambda module: _is_ros_runtime(module)
+                             or _imports_subpackage('ros', 'cli', 'demo')(module))
+        assert not offences, (f'{room}/ is ROS-free; its ROS part is tcsfm_ros/ros:\n'
+                              + '\n'.join(offences))

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+import tcsfm_ros.camera.undistort as undistort_module
+from tcsfm_ros.camera.undistort import Undistorter
 from tcsfm_ros.core.config import (Config, EgomotionConfig, InputConfig, ModelConfig,
                                    Parameterisation, ScaleConfig)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
-import tcsfm_ros.data.undistort as undistort_module
-from tcsfm_ros.data.undistort import Undistorter
 from tcsfm_ros.pipeline import depth_for_message, FramePipeline, REJECTED, SKIPPED, TRACKED, twist
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))

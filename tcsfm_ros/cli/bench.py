@@ -1,6 +1,6 @@
 """``tcsfm bench``: latency, throughput, node overhead and accuracy, written to ``benchmarks/``.
 
-The protocol is :mod:`tcsfm_ros.evaluation.bench`; this is its command line. Examples::
+The protocol is :mod:`tcsfm_ros.bench`; this is its command line. Examples::
 
     tcsfm bench --data DATA_DIR                    # every section; DATA_DIR/kitti_odometry
     tcsfm bench --sections speed --device cuda     # what benchmarks/gpu.sh runs
@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 import sys
 
-from tcsfm_ros.evaluation.bench import SECTIONS
+from tcsfm_ros.bench import SECTIONS
 
 #: Where the results go by default: ``benchmarks/`` of the checkout this package runs from.
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / 'benchmarks'
@@ -46,8 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args, argv) -> int:
     """Run ``tcsfm bench`` with parsed ``args`` (``argv``: its own arguments, for the record)."""
-    from tcsfm_ros.evaluation.bench import (BenchError, BenchSettings, run_bench,
-                                            write_results)
+    from tcsfm_ros.bench import BenchError, BenchSettings, run_bench, write_results
     settings = BenchSettings(
         sections=tuple(s.strip() for s in args.sections.split(',') if s.strip()),
         quick=args.quick, device=args.device, threads=args.threads, model=args.model,

@@ -56,7 +56,7 @@ def run(args) -> int:
 
     from tcsfm_ros.core.checkpoint import CheckpointError
     from tcsfm_ros.core.device import select_device
-    from tcsfm_ros.evaluation import experiments
+    from tcsfm_ros import experiments
 
     if args.threads:
         torch.set_num_threads(args.threads)

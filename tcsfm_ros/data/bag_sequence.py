@@ -3,7 +3,7 @@
 * :class:`BagSequence`: the topic as one :class:`FrameSource` (rectified images only), for
   evaluation and tests;
 * :func:`read_bag_segments`: the frames ``vo_node`` / ``tcsfm replay`` would track, as the
-  node prepares them (CameraInfo -> :class:`~tcsfm_ros.data.undistort.Undistorter`, mono16's
+  node prepares them (CameraInfo -> :class:`~tcsfm_ros.camera.undistort.Undistorter`, mono16's
   high byte, undistortion, ``input.stride``), split into :class:`BagSegments` where tracking
   would restart (a stamp going back or jumping by more than ``input.max_gap_s``, a camera
   change) and around every frame that cannot be used (counted with its reason, never
@@ -16,13 +16,13 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from tcsfm_ros.camera.images import mono16_to_mono8
+from tcsfm_ros.camera.undistort import CameraCache
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.session import restart_reason
 from tcsfm_ros.data.bags import BagError, BagReader, CameraFrame, FrameError
 from tcsfm_ros.data.frames import Frame, FrameSource, PathLike, to_rgb8
-from tcsfm_ros.data.images import mono16_to_mono8
 from tcsfm_ros.data.robotcar import interpolate_poses
-from tcsfm_ros.data.undistort import CameraCache
 
 #: ``prepare(undistorted image, its intrinsics) -> (network image, network intrinsics,
 #: was_mono)``: the tracker's network input (:func:`tcsfm_ros.core.preprocess.network_input`).

@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 from torch.utils.data import Dataset
 
+from tcsfm_ros.camera.images import mono16_to_mono8
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.images import mono16_to_mono8
 
 PathLike = Union[str, Path]
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.ppm', '.pgm', '.bmp', '.tif', '.tiff')

@@ -40,11 +40,11 @@ import cv2
 import numpy as np
 import torch
 
+from tcsfm_ros.camera.images import mono16_to_mono8
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.frames import (Frame, FrameSource, list_images, PathLike, require_file,
                                    to_rgb8)
-from tcsfm_ros.data.images import mono16_to_mono8
 
 #: Sensor pattern name -> OpenCV conversion (see the module docstring for the naming trap).
 BAYER_TO_RGB = {

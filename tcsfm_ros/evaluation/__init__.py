@@ -21,9 +21,9 @@ Built on them (torch, the tracker; still no ROS):
   :mod:`~tcsfm_ros.evaluation.odometry` (devkit errors and ATE, raw and scale-aligned) and
   :mod:`~tcsfm_ros.evaluation.depth_maps` (depth maps against ground truth, the floor).
 * :mod:`~tcsfm_ros.evaluation.protocol`: ``tcsfm eval`` (modes, datasets, tables).
-* :mod:`~tcsfm_ros.evaluation.bench`: ``tcsfm bench`` (speed, node overhead, accuracy; its ROS
+* :mod:`~tcsfm_ros.bench`: ``tcsfm bench`` (speed, node overhead, accuracy; its ROS
   part is :mod:`tcsfm_ros.ros.bench_node`).
-* :mod:`~tcsfm_ros.evaluation.experiments`: the paper's experiments, one module each.
+* :mod:`~tcsfm_ros.experiments`: the paper's experiments, one module each.
 * :mod:`~tcsfm_ros.evaluation.baselines`, :mod:`~tcsfm_ros.evaluation.heldout`: the baselines
   and the held-out synthetic set.
 """

@@ -1,11 +1,11 @@
 """The ROS 2 part of ``tcsfm bench``'s node section: vo_node and a camera over real DDS.
 
-Two processes, started by :func:`tcsfm_ros.evaluation.bench.node.node_section` inside a
+Two processes, started by :func:`tcsfm_ros.bench.node.node_section` inside a
 loopback-only network namespace of its own (``unshare -rn``): :func:`driver` runs
 :class:`~tcsfm_ros.ros.vo_node.VoNode` (timing its tracker) with the executor vo_node's main
 uses, and starts :func:`harness` in a child, the camera that publishes rgb8 images with their
 CameraInfo and records when each Odometry comes back. Both write plain JSON; the figures are
-computed ROS-free by :mod:`tcsfm_ros.evaluation.bench.node`. Run as
+computed ROS-free by :mod:`tcsfm_ros.bench.node`. Run as
 ``python -m tcsfm_ros.ros.bench_node --driver SPEC.json`` (the harness: ``--harness``).
 """
 
@@ -19,8 +19,8 @@ import tempfile
 import threading
 import time
 
-from tcsfm_ros.evaluation.bench.node import node_camera
-from tcsfm_ros.evaluation.bench.timing import texture_frames
+from tcsfm_ros.bench.node import node_camera
+from tcsfm_ros.bench.timing import texture_frames
 
 
 def _messages(image, stamp: int, camera):

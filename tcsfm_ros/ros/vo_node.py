@@ -26,6 +26,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
+from tcsfm_ros.camera.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.core.backends import BackendError, describe_forwards
 from tcsfm_ros.core.checkpoint import CheckpointError
 from tcsfm_ros.core.config import Config, ConfigError
@@ -33,7 +34,6 @@ from tcsfm_ros.core.device import select_device
 from tcsfm_ros.core.platforms import apply_platform
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker, TrackerError
-from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_values,

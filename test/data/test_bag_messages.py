@@ -6,9 +6,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from tcsfm_ros.camera.images import mono16_to_mono8
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.bags import BagError, BagReader, CameraFrame, pose_msg_to_matrix, write_bag
-from tcsfm_ros.data.images import mono16_to_mono8
 
 
 def _xyz(x, y, z):

@@ -15,10 +15,10 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import get_typestore, Stores
 
+from tcsfm_ros.camera.images import decode_image, to_rgb
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.bags import (BagError, BagReader, CameraFrame, CameraInfoData, PoseSample,
                                  write_bag)
-from tcsfm_ros.data.images import decode_image, to_rgb
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
 from reference import shared_dir  # noqa: E402,I100

@@ -16,7 +16,7 @@ from nav_msgs.msg import Odometry  # noqa: E402,I100 (after the importorskip)
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, decode_image, IMAGE_MSGTYPE  # noqa: E402
+from tcsfm_ros.camera.images import COMPRESSED_MSGTYPE, decode_image, IMAGE_MSGTYPE  # noqa: E402
 from tcsfm_ros.ros import conversions  # noqa: E402
 from tcsfm_ros.ros.vo_node import CAMERA_INFO_MSGTYPE  # noqa: E402
 

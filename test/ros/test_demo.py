@@ -113,7 +113,7 @@ def test_the_live_trajectory_is_the_replay_trajectory_and_the_bag_has_it(demo, t
 
 
 def test_no_model_is_a_clear_error(tmp_path, monkeypatch, capsys):
-    import tcsfm_ros.demo as module
+    import tcsfm_ros.demo.run as module
     monkeypatch.setattr(module, 'find_shipped_model', lambda: None)
     assert main(['demo', '--out', str(tmp_path / 'out')]) == 2
     error = capsys.readouterr().err

@@ -7,12 +7,12 @@ import pytest
 import torch
 import yaml
 
+from tcsfm_ros.camera.undistort import Undistorter
 from tcsfm_ros.cli import train as train_cli
 from tcsfm_ros.core.checkpoint import build_networks, load_checkpoint
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.bag_sequence import read_bag_segments
 from tcsfm_ros.data.bags import BagError, BagWriter, CameraInfoData
-from tcsfm_ros.data.undistort import Undistorter
 from tcsfm_ros.replay import replay
 from tcsfm_ros.training import data as training_data
 from tcsfm_ros.training.config import TrainingConfig

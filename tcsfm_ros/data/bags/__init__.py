@@ -6,7 +6,7 @@ message definitions are used, falling back to the ROS 2 Kilted definitions), nev
 Reading (:class:`BagReader`):
 
 * images: ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage``, decoded by
-  :mod:`tcsfm_ros.data.images` into ``HxWx3`` uint8 RGB or ``HxW`` uint8/uint16 mono;
+  :mod:`tcsfm_ros.camera.images` into ``HxWx3`` uint8 RGB or ``HxW`` uint8/uint16 mono;
 * ``sensor_msgs/CameraInfo``: each frame gets the latest CameraInfo whose stamp is at or before
   its own (K, or P when K is zero; distortion model and D are kept in ``camera_info``);
 * ground truth: ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
@@ -44,6 +44,7 @@ pose message -> matrix conversion) and :mod:`.writer` (:func:`write_bag`, :class
 Every public name is importable from ``tcsfm_ros.data.bags``.
 """
 
+from tcsfm_ros.camera.images import decode_image, to_rgb
 from tcsfm_ros.data.bags.messages import pose_msg_to_matrix
 from tcsfm_ros.data.bags.reader import BagReader
 from tcsfm_ros.data.bags.records import (BagError, CAMERA_INFO_MSGTYPE, CameraFrame,
@@ -52,7 +53,6 @@ from tcsfm_ros.data.bags.records import (BagError, CAMERA_INFO_MSGTYPE, CameraFr
                                          PATH_MSGTYPE, POSE_MSGTYPES, POSE_STAMPED_MSGTYPE,
                                          PoseSample, TF_MSGTYPE, TRANSFORM_STAMPED_MSGTYPE)
 from tcsfm_ros.data.bags.writer import BagWriter, write_bag
-from tcsfm_ros.data.images import decode_image, to_rgb
 
 __all__ = ['BagError', 'BagReader', 'BagWriter', 'CameraFrame', 'CameraInfoData', 'FrameError',
            'PoseSample', 'decode_image', 'pose_msg_to_matrix', 'to_rgb', 'write_bag',

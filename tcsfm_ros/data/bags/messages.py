@@ -11,10 +11,10 @@ from typing import Tuple
 
 import numpy as np
 
+from tcsfm_ros.camera.images import IMAGE_MSGTYPE
 from tcsfm_ros.core.geometry.rotations import matrix_to_quaternion, pose_to_matrix
 from tcsfm_ros.data.bags.records import (CameraFrame, CameraInfoData, ODOMETRY_MSGTYPE,
                                          POSE_STAMPED_MSGTYPE)
-from tcsfm_ros.data.images import IMAGE_MSGTYPE
 
 # --- reading: message -> numpy -------------------------------------------------------------
 

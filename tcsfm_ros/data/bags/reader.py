@@ -9,6 +9,7 @@ from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
+from tcsfm_ros.camera.images import decode_image, IMAGE_MSGTYPE
 from tcsfm_ros.data.bags.messages import camera_info_from_msg, header_stamp, pose_msg_to_matrix
 from tcsfm_ros.data.bags.records import (BagError, CAMERA_INFO_MSGTYPE, CameraFrame,
                                          CameraInfoData, FrameError, IMAGE_MSGTYPES,
@@ -16,7 +17,6 @@ from tcsfm_ros.data.bags.records import (BagError, CAMERA_INFO_MSGTYPE, CameraFr
                                          TF_MSGTYPE, TRANSFORM_STAMPED_MSGTYPE)
 from tcsfm_ros.data.bags.storage import open_source
 from tcsfm_ros.data.bags.tf_chain import DynamicEdges, sample_chain, StaticEdges, strip_frame
-from tcsfm_ros.data.images import decode_image, IMAGE_MSGTYPE
 
 
 class BagReader:

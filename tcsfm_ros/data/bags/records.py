@@ -9,8 +9,8 @@ from typing import Optional
 
 import numpy as np
 
+from tcsfm_ros.camera.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
 
 CAMERA_INFO_MSGTYPE = 'sensor_msgs/msg/CameraInfo'
 TF_MSGTYPE = 'tf2_msgs/msg/TFMessage'

@@ -12,6 +12,7 @@ from typing import Dict, Iterable, Optional, Sequence, Tuple
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from tcsfm_ros.camera.images import IMAGE_MSGTYPE
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.bags.messages import (camera_info_msg, ground_truth_msg, header_msg,
                                           image_fields, image_msg, pose_msg, time_msg,
@@ -21,7 +22,6 @@ from tcsfm_ros.data.bags.records import (CAMERA_INFO_MSGTYPE, CameraFrame, Camer
                                          PATH_MSGTYPE, POSE_STAMPED_MSGTYPE, PoseSample,
                                          TF_MSGTYPE, TRANSFORM_STAMPED_MSGTYPE)
 from tcsfm_ros.data.bags.typestores import newest_typestore
-from tcsfm_ros.data.images import IMAGE_MSGTYPE
 
 _PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 

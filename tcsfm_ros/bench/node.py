@@ -15,7 +15,7 @@ import sys
 import tempfile
 from typing import Dict
 
-from tcsfm_ros.evaluation.bench.timing import KITTI_INTRINSICS, KITTI_SIZE, summary
+from tcsfm_ros.bench.timing import KITTI_INTRINSICS, KITTI_SIZE, summary
 
 #: The DDS domain of the node benchmark's private network namespace.
 NODE_DOMAIN_ID = 93
@@ -24,7 +24,7 @@ NODE_DOMAIN_ID = 93
 # (`latest` mode's sensor-data QoS) loses most full-size 1226x370 rgb8 frames on loopback.
 NODE_IMAGE_SIZE = (185, 613)
 #: Where ``python -m tcsfm_ros...`` finds the package (the folder that holds ``tcsfm_ros/``).
-_PACKAGE_PARENT = Path(__file__).resolve().parents[3]
+_PACKAGE_PARENT = Path(__file__).resolve().parents[2]
 SHIPPED_ARCH = {'image_height': 64, 'image_width': 192, 'encoder_width': 16,
                 'egomotion_channels': [16, 16, 32, 32, 64, 64, 64]}
 FULL_ARCH = {}  # the default ModelConfig: the authors' architecture at 192x640

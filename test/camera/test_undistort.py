@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tcsfm_ros.data.undistort import inversion_problem, Undistorter
+from tcsfm_ros.camera.undistort import inversion_problem, Undistorter
 
 K = [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0]
 P = [480.0, 0.0, 320.0, 0.0, 0.0, 480.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]

@@ -14,13 +14,13 @@ import subprocess
 import time
 from typing import Dict, List, Optional, Sequence
 
-from tcsfm_ros.evaluation.bench.accuracy import accuracy_section, BenchError, kitti_root
-from tcsfm_ros.evaluation.bench.backends import backends_section
-from tcsfm_ros.evaluation.bench.contention import contention_section
-from tcsfm_ros.evaluation.bench.geometry import geometry_section
-from tcsfm_ros.evaluation.bench.node import node_section
-from tcsfm_ros.evaluation.bench.report import render, TARGETS, verdicts
-from tcsfm_ros.evaluation.bench.speed import PAPER_MS, speed_section
+from tcsfm_ros.bench.accuracy import accuracy_section, BenchError, kitti_root
+from tcsfm_ros.bench.backends import backends_section
+from tcsfm_ros.bench.contention import contention_section
+from tcsfm_ros.bench.geometry import geometry_section
+from tcsfm_ros.bench.node import node_section
+from tcsfm_ros.bench.report import render, TARGETS, verdicts
+from tcsfm_ros.bench.speed import PAPER_MS, speed_section
 
 #: The sections, in the order they run.
 SECTIONS = ('speed', 'backends', 'contention', 'geometry', 'node', 'accuracy')

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from tcsfm_ros import experiments as ex
 from tcsfm_ros.cli import experiment as experiment_cli
 from tcsfm_ros.cli.main import main
 from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint
 from tcsfm_ros.core.config import (Config, EgomotionConfig, ModelConfig, Parameterisation,
                                    PFTConfig)
 from tcsfm_ros.core.coupling import target_T_source_from_vector
-from tcsfm_ros.evaluation import experiments as ex
 from tcsfm_ros.evaluation.heldout import HeldoutSet, render_heldout
 
 HEIGHT, WIDTH = 64, 192

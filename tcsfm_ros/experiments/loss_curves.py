@@ -5,11 +5,11 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from tcsfm_ros.evaluation.experiments.model import (along_axis, axis_coordinate, egomotion,
-                                                    FORWARD, Model, model_depth, photometric_loss,
-                                                    photometric_losses, true_xi, YAW)
-from tcsfm_ros.evaluation.experiments.pairs import Pair
-from tcsfm_ros.evaluation.experiments.results import clock, ExperimentResult, plotter, Table
+from tcsfm_ros.experiments.model import (along_axis, axis_coordinate, egomotion,
+                                         FORWARD, Model, model_depth, photometric_loss,
+                                         photometric_losses, true_xi, YAW)
+from tcsfm_ros.experiments.pairs import Pair
+from tcsfm_ros.experiments.results import clock, ExperimentResult, plotter, Table
 
 
 # -- 5. 1-D photometric loss curves ----------------------------------------------------------

@@ -6,11 +6,11 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 import torch
 
-from tcsfm_ros.evaluation.experiments.model import (along_axis, axis_coordinate, egomotion,
-                                                    FORWARD, Model, model_depth, pose_error,
-                                                    true_xi, YAW)
-from tcsfm_ros.evaluation.experiments.pairs import Pair
-from tcsfm_ros.evaluation.experiments.results import clock, ExperimentResult, plotter, Table
+from tcsfm_ros.experiments.model import (along_axis, axis_coordinate, egomotion,
+                                         FORWARD, Model, model_depth, pose_error,
+                                         true_xi, YAW)
+from tcsfm_ros.experiments.pairs import Pair
+from tcsfm_ros.experiments.results import clock, ExperimentResult, plotter, Table
 
 
 # -- 3. initial pose perturbation ------------------------------------------------------------

@@ -7,11 +7,11 @@ it can); each verdict says by how much it is met or missed.
 import math
 from typing import Dict, List, Sequence
 
-from tcsfm_ros.evaluation.bench.backends import backend_tables, fastest_exact
-from tcsfm_ros.evaluation.bench.contention import contention_tables
-from tcsfm_ros.evaluation.bench.geometry import geometry_tables
-from tcsfm_ros.evaluation.bench.speed import PAPER_MS, PASSES
-from tcsfm_ros.evaluation.bench.timing import KITTI_SIZE
+from tcsfm_ros.bench.backends import backend_tables, fastest_exact
+from tcsfm_ros.bench.contention import contention_tables
+from tcsfm_ros.bench.geometry import geometry_tables
+from tcsfm_ros.bench.speed import PAPER_MS, PASSES
+from tcsfm_ros.bench.timing import KITTI_SIZE
 
 #: The targets the verdicts compare with (ratios; the GPU one in ms).
 TARGETS = {'model_flop_rate_fraction_min': 0.5, 'four_over_one_max': 1.4,

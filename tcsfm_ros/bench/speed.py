@@ -14,10 +14,10 @@ from pathlib import Path
 import platform
 from typing import Dict
 
-from tcsfm_ros.evaluation.bench.timing import count_flops, measure, reference_rate, summary
-from tcsfm_ros.evaluation.bench.workload import (has_refine_setting, pft_epoch,
-                                                 PFT_EPOCH_CONTENT, preprocess_fn, refine_cost,
-                                                 tracker_stream, Variant, VARIANTS, Workload)
+from tcsfm_ros.bench.timing import count_flops, measure, reference_rate, summary
+from tcsfm_ros.bench.workload import (has_refine_setting, pft_epoch, PFT_EPOCH_CONTENT,
+                                      preprocess_fn, refine_cost, tracker_stream, Variant,
+                                      VARIANTS, Workload)
 
 #: Egomotion pass counts every stage is timed for.
 PASSES = (1, 2, 4, 8)
@@ -31,7 +31,7 @@ def speed_at(model, device, reps: int, pft_reps: int, pft_epochs: int, tracker_f
 
     ``tracker_per_frame_4_pass`` is the whole tracker with the pose refinement off (where the
     build has the setting) and ``refine_per_frame_4_pass`` the same frames with it on
-    (:func:`~tcsfm_ros.evaluation.bench.workload.refine_cost`).
+    (:func:`~tcsfm_ros.bench.workload.refine_cost`).
     """
     import torch
 

@@ -4,14 +4,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, List, Optional, Sequence, Tuple
 
-from tcsfm_ros.evaluation.experiments.depth_scale import depth_scale_response
-from tcsfm_ros.evaluation.experiments.frame_skip import frame_skip
-from tcsfm_ros.evaluation.experiments.iterations import iteration_ablation
-from tcsfm_ros.evaluation.experiments.loss_curves import loss_curves
-from tcsfm_ros.evaluation.experiments.model import Model
-from tcsfm_ros.evaluation.experiments.pairs import make_pairs, PathLike, Segment, spread
-from tcsfm_ros.evaluation.experiments.perturbation import perturbation
-from tcsfm_ros.evaluation.experiments.results import ExperimentResult, EXPERIMENTS, write_result
+from tcsfm_ros.experiments.depth_scale import depth_scale_response
+from tcsfm_ros.experiments.frame_skip import frame_skip
+from tcsfm_ros.experiments.iterations import iteration_ablation
+from tcsfm_ros.experiments.loss_curves import loss_curves
+from tcsfm_ros.experiments.model import Model
+from tcsfm_ros.experiments.pairs import make_pairs, PathLike, Segment, spread
+from tcsfm_ros.experiments.perturbation import perturbation
+from tcsfm_ros.experiments.results import ExperimentResult, EXPERIMENTS, write_result
 
 
 # -- all of them -----------------------------------------------------------------------------

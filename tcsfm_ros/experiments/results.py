@@ -12,7 +12,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from tcsfm_ros.evaluation.experiments.pairs import PathLike
+from tcsfm_ros.experiments.pairs import PathLike
 
 #: The experiments, by the name that names their files.
 EXPERIMENTS = ('iterations', 'frame-skip', 'perturbation', 'depth-scale', 'loss-curves')

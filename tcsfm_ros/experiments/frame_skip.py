@@ -5,10 +5,10 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from tcsfm_ros.evaluation.experiments.model import (egomotion, Model, model_depth,
-                                                    photometric_loss, pose_error)
-from tcsfm_ros.evaluation.experiments.pairs import make_pairs, Segment
-from tcsfm_ros.evaluation.experiments.results import clock, ExperimentResult, mean, plotter, Table
+from tcsfm_ros.experiments.model import (egomotion, Model, model_depth,
+                                         photometric_loss, pose_error)
+from tcsfm_ros.experiments.pairs import make_pairs, Segment
+from tcsfm_ros.experiments.results import clock, ExperimentResult, mean, plotter, Table
 
 
 # -- 2. frame skip ---------------------------------------------------------------------------

@@ -3,10 +3,10 @@
 import time
 from typing import Callable, Optional, Sequence
 
-from tcsfm_ros.evaluation.experiments.model import (egomotion, METRICS, Model, model_depth,
-                                                    photometric_loss, pose_error)
-from tcsfm_ros.evaluation.experiments.pairs import Pair
-from tcsfm_ros.evaluation.experiments.results import clock, ExperimentResult, mean, plotter, Table
+from tcsfm_ros.experiments.model import (egomotion, METRICS, Model, model_depth,
+                                         photometric_loss, pose_error)
+from tcsfm_ros.experiments.pairs import Pair
+from tcsfm_ros.experiments.results import clock, ExperimentResult, mean, plotter, Table
 
 
 # -- 1. iteration ablation -------------------------------------------------------------------

@@ -28,21 +28,21 @@ angle between the translations (deg); translation norm error = ``| |t_est| - |t_
 the estimate in the model's unit times ``model.depth_unit_m``).
 """
 
-from tcsfm_ros.evaluation.experiments.depth_scale import (depth_scale_response,
-                                                          photometric_optimum_scale)
-from tcsfm_ros.evaluation.experiments.frame_skip import frame_skip
-from tcsfm_ros.evaluation.experiments.iterations import iteration_ablation
-from tcsfm_ros.evaluation.experiments.loss_curves import loss_curves
-from tcsfm_ros.evaluation.experiments.model import (along_axis, axis_coordinate, egomotion,
-                                                    load_model, Model, model_depth,
-                                                    photometric_loss, photometric_losses,
-                                                    pose_error, PoseError, true_xi)
-from tcsfm_ros.evaluation.experiments.pairs import (heldout_segments, make_pairs, Pair,
-                                                    PathLike, Segment, segment_starts, spread)
-from tcsfm_ros.evaluation.experiments.perturbation import perturbation
-from tcsfm_ros.evaluation.experiments.results import (ExperimentResult, EXPERIMENTS, Table,
-                                                      write_plot, write_result)
-from tcsfm_ros.evaluation.experiments.run import run_experiments, Settings
+from tcsfm_ros.experiments.depth_scale import (depth_scale_response,
+                                               photometric_optimum_scale)
+from tcsfm_ros.experiments.frame_skip import frame_skip
+from tcsfm_ros.experiments.iterations import iteration_ablation
+from tcsfm_ros.experiments.loss_curves import loss_curves
+from tcsfm_ros.experiments.model import (along_axis, axis_coordinate, egomotion,
+                                         load_model, Model, model_depth,
+                                         photometric_loss, photometric_losses,
+                                         pose_error, PoseError, true_xi)
+from tcsfm_ros.experiments.pairs import (heldout_segments, make_pairs, Pair,
+                                         PathLike, Segment, segment_starts, spread)
+from tcsfm_ros.experiments.perturbation import perturbation
+from tcsfm_ros.experiments.results import (ExperimentResult, EXPERIMENTS, Table,
+                                           write_plot, write_result)
+from tcsfm_ros.experiments.run import run_experiments, Settings
 
 __all__ = ['along_axis', 'axis_coordinate', 'depth_scale_response', 'egomotion', 'EXPERIMENTS',
            'ExperimentResult', 'frame_skip', 'heldout_segments', 'iteration_ablation',

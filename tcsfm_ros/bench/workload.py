@@ -12,8 +12,7 @@ import copy
 import dataclasses
 import time
 
-from tcsfm_ros.evaluation.bench.timing import (KITTI_INTRINSICS, KITTI_SIZE, measure, summary,
-                                               sync)
+from tcsfm_ros.bench.timing import KITTI_INTRINSICS, KITTI_SIZE, measure, summary, sync
 
 
 @dataclasses.dataclass

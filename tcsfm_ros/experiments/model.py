@@ -1,7 +1,7 @@
 """A model of the experiments and what it predicts: depth, egomotion, pose errors, losses.
 
 ``xi`` ``[B,6]`` approximates ``log(target_T_source)`` in the model's parameterisation and depth
-unit; poses are the forward direction only. See :mod:`tcsfm_ros.evaluation.experiments`.
+unit; poses are the forward direction only. See :mod:`tcsfm_ros.experiments`.
 """
 
 from dataclasses import dataclass, replace
@@ -22,8 +22,8 @@ from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.warp import inverse_warp, WarpConvention
 from tcsfm_ros.core.networks.depth import disparity_to_depth
 from tcsfm_ros.core.pft import DepthFineTuner
-from tcsfm_ros.evaluation.experiments.pairs import Pair, PathLike
 from tcsfm_ros.evaluation.scannet import rotation_error_deg, translation_angle_error_deg
+from tcsfm_ros.experiments.pairs import Pair, PathLike
 
 
 FORWARD, YAW = 'forward', 'yaw'   # the two pose axes of the perturbation and loss curves

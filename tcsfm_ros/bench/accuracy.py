@@ -11,7 +11,7 @@ from pathlib import Path
 import time
 from typing import Dict, Optional
 
-from tcsfm_ros.evaluation.bench.speed import model_dict
+from tcsfm_ros.bench.speed import model_dict
 
 #: The KITTI odometry excerpts inside the ``--data`` folder.
 KITTI_FOLDER = 'kitti_odometry'

@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from tcsfm_ros.core.coupling import target_T_source_from_vector
-from tcsfm_ros.evaluation.experiments.model import (egomotion, Model, model_depth,
-                                                    photometric_losses, true_xi)
-from tcsfm_ros.evaluation.experiments.pairs import Pair, spread
-from tcsfm_ros.evaluation.experiments.results import clock, ExperimentResult, mean, plotter, Table
+from tcsfm_ros.experiments.model import (egomotion, Model, model_depth,
+                                         photometric_losses, true_xi)
+from tcsfm_ros.experiments.pairs import Pair, spread
+from tcsfm_ros.experiments.results import clock, ExperimentResult, mean, plotter, Table
 
 
 # -- 4. depth-scale response -----------------------------------------------------------------

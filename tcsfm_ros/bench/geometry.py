@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from tcsfm_ros.evaluation.bench.contention import _competitor, COMPETITOR_START_S, COMPETITORS
+from tcsfm_ros.bench.contention import _competitor, COMPETITOR_START_S, COMPETITORS
 
 #: Frames timed per size (the first frame starts the tracks and is not timed).
 FRAMES = 40

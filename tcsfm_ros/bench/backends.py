@@ -13,8 +13,8 @@ inputs. Random weights: the cost does not depend on the values.
 
 from typing import Dict, List
 
-from tcsfm_ros.evaluation.bench.timing import count_flops, measure, reference_rate, summary
-from tcsfm_ros.evaluation.bench.workload import Variant, Workload
+from tcsfm_ros.bench.timing import count_flops, measure, reference_rate, summary
+from tcsfm_ros.bench.workload import Variant, Workload
 
 #: The tracker's way of running the networks (PFT off): inference mode, channels-last.
 TRACKER = Variant('tracker', inference_mode=True, channels_last=True)
