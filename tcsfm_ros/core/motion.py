@@ -90,17 +90,6 @@ class MotionConfig:
                 self.reverse_frames)
 
 
-def rpy_from_rotation(rotation: np.ndarray) -> Tuple[float, float, float]:
-    """Return ``(roll, pitch, yaw)`` (rad) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` ``[3,3]``.
-
-    The inverse of :func:`tcsfm_ros.core.geometry.se3.rotation_from_rpy` for ``|pitch| <
-    pi/2``.
-    """
-    r = np.asarray(rotation, dtype=np.float64)
-    pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
-
-
 def base_motion(previous_T_camera: np.ndarray, base_T_camera: np.ndarray) -> np.ndarray:
     """Return ``previous_T_base`` ``[4,4]``: the base's motion over a frame, in the old base.
 
@@ -133,7 +122,7 @@ def planar_motion(previous_T_base: np.ndarray, max_tilt_rad: float,
     (base z, m) to ``+-max_climb`` times the step length; the horizontal part is rescaled so
     the length is unchanged (along the arc direction of the yaw if it was zero).
     """
-    roll, pitch, yaw = rpy_from_rotation(previous_T_base[:3, :3])
+    roll, pitch, yaw = se3.rpy_from_rotation(previous_T_base[:3, :3])
     out = np.eye(4)
     if abs(roll) > max_tilt_rad or abs(pitch) > max_tilt_rad:
         roll = max(-max_tilt_rad, min(max_tilt_rad, roll))
@@ -165,7 +154,7 @@ def nonholonomic_motion(previous_T_base: np.ndarray, max_tilt_rad: float, max_cl
     if direction not in (1, -1):
         raise ValueError(f'direction must be +1 (forward) or -1 (reverse), got {direction!r}')
     out = planar_motion(previous_T_base, max_tilt_rad, max_climb)
-    _, _, yaw = rpy_from_rotation(out[:3, :3])
+    _, _, yaw = se3.rpy_from_rotation(out[:3, :3])
     out[:2, 3] = direction * float(np.linalg.norm(out[:2, 3])) * arc_direction(yaw)
     return out
 
@@ -241,7 +230,7 @@ class MotionPrior:
             prior = planar_motion(estimated, self._max_tilt, cfg.max_climb)
         else:
             planar = planar_motion(estimated, self._max_tilt, cfg.max_climb)
-            _, _, yaw = rpy_from_rotation(planar[:3, :3])
+            _, _, yaw = se3.rpy_from_rotation(planar[:3, :3])
             direction = self._vote(t[:2], yaw, length)
             prior = nonholonomic_motion(estimated, self._max_tilt, cfg.max_climb, direction)
         turned = angle_between_deg(t, prior[:3, 3])

@@ -19,7 +19,7 @@ from tcsfm_ros.core.config import (CameraConfig, Config, ConfigError, EgomotionC
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.motion import (arc_direction, base_motion, camera_motion, MotionConfig,
                                    MotionModel, MotionPrior, nonholonomic_motion,
-                                   planar_motion, rpy_from_rotation)
+                                   planar_motion)
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -33,7 +33,7 @@ def _pitched_camera() -> np.ndarray:
     """Return a camera 1.6 m up, 1.2 m forward, 0.3 m left, pitched down 8 deg, rolled 3 deg."""
     optical = se3.rotation_from_rpy(-math.pi / 2, 0.0, -math.pi / 2).numpy()
     tilt = se3.rotation_from_rpy(math.radians(3.0), math.radians(8.0), 0.0).numpy()
-    rpy = rpy_from_rotation(tilt @ optical)
+    rpy = se3.rpy_from_rotation(tilt @ optical)
     camera = CameraConfig(base_T_camera_xyz=(1.2, 0.3, 1.6), base_T_camera_rpy=rpy)
     matrix = base_T_camera_matrix(camera)
     assert np.allclose(matrix[:3, :3], tilt @ optical, atol=1e-12)
@@ -68,10 +68,10 @@ def test_the_arc_direction_is_the_chord_of_the_circle():
             yaw = arc_m / radius
             chord = step[:2, 3] / np.linalg.norm(step[:2, 3])
             assert np.allclose(chord, arc_direction(yaw), atol=1e-12)
-            assert rpy_from_rotation(step[:3, :3])[2] == pytest.approx(yaw, abs=1e-12)
+            assert se3.rpy_from_rotation(step[:3, :3])[2] == pytest.approx(yaw, abs=1e-12)
     assert np.allclose(arc_direction(0.0), (1.0, 0.0))
     roll, pitch, yaw = 0.1, -0.2, 2.5
-    assert np.allclose(rpy_from_rotation(se3.rotation_from_rpy(roll, pitch, yaw).numpy()),
+    assert np.allclose(se3.rpy_from_rotation(se3.rotation_from_rpy(roll, pitch, yaw).numpy()),
                        (roll, pitch, yaw), atol=1e-12)
 
 
@@ -129,14 +129,14 @@ def test_planar_clamps_tilt_and_climb_and_keeps_the_length():
     step[:3, :3] = se3.rotation_from_rpy(0.05, -0.03, 0.2).numpy()
     step[:3, 3] = (1.0, 0.1, 0.3)
     out = planar_motion(step, max_tilt_rad=0.01, max_climb=0.05)
-    roll, pitch, yaw = rpy_from_rotation(out[:3, :3])
+    roll, pitch, yaw = se3.rpy_from_rotation(out[:3, :3])
     assert (roll, pitch, yaw) == pytest.approx((0.01, -0.01, 0.2), abs=1e-12)
     length = np.linalg.norm(step[:3, 3])
     assert np.linalg.norm(out[:3, 3]) == pytest.approx(length, rel=1e-12)
     assert out[2, 3] == pytest.approx(0.05 * length, rel=1e-12)
     assert out[1, 3] / out[0, 3] == pytest.approx(0.1, rel=1e-12)  # heading of the chord kept
     strict = planar_motion(step, 0.0, 0.0)
-    assert rpy_from_rotation(strict[:3, :3])[:2] == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert se3.rpy_from_rotation(strict[:3, :3])[:2] == pytest.approx((0.0, 0.0), abs=1e-12)
     assert strict[2, 3] == 0.0
     # Within the tolerance nothing changes (a real slope, a pitching body).
     gentle = np.eye(4)
@@ -269,7 +269,7 @@ def test_the_tracker_keeps_an_exact_arc_and_puts_a_slipping_one_on_it(drive):
         estimated = base_motion(free[index].previous_T_camera, tracker.base_T_camera)
         corrected = base_motion(fixed[index].previous_T_camera, tracker.base_T_camera)
         assert estimated[1, 3] < -0.7  # sliding right in the base frame
-        yaw = rpy_from_rotation(estimated[:3, :3])[2]
+        yaw = se3.rpy_from_rotation(estimated[:3, :3])[2]
         assert yaw == pytest.approx(0.02, abs=1e-4)
         assert np.allclose(corrected[:3, :3], estimated[:3, :3], atol=1e-6)
         assert np.allclose(corrected[:2, 3], np.linalg.norm(estimated[:2, 3])

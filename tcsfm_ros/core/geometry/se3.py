@@ -11,6 +11,7 @@ Conventions used throughout the project:
 """
 
 import math
+from typing import Tuple
 
 import torch
 
@@ -210,16 +211,17 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float,
         [-sp, cp * sr, cp * cr]], dtype=dtype)
 
 
-def rpy_from_rotation(rotation) -> tuple:
+def rpy_from_rotation(rotation) -> Tuple[float, float, float]:
     """Invert :func:`rotation_from_rpy`: ``[3,3]`` to ``(roll, pitch, yaw)`` (rad, floats).
 
+    ``rotation``: a numpy array or a tensor (any dtype and device), read as float64.
     ``pitch = asin(-R20)`` in ``[-pi/2, pi/2]``, ``roll = atan2(R21, R22)``, ``yaw =
-    atan2(R10, R00)`` (unique away from ``|pitch| = pi/2``).
+    atan2(R10, R00)`` (unique away from ``|pitch| = pi/2``). Plain floats, not differentiable:
+    the motion prior calls it per frame on numpy matrices, where one ``tolist`` is the cost.
     """
-    r = torch.as_tensor(rotation, dtype=torch.float64)
-    pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
-    return (math.atan2(float(r[2, 1]), float(r[2, 2])), pitch,
-            math.atan2(float(r[1, 0]), float(r[0, 0])))
+    r = torch.as_tensor(rotation, dtype=torch.float64).tolist()
+    pitch = math.asin(max(-1.0, min(1.0, -r[2][0])))
+    return math.atan2(r[2][1], r[2][2]), pitch, math.atan2(r[1][0], r[0][0])
 
 
 def euler_mat2vec(transform: torch.Tensor) -> torch.Tensor:

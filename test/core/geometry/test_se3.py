@@ -113,3 +113,29 @@ def test_euler_mat2vec_inverts_vec2mat():
     vec = torch.tensor([[0.3, -0.2, 1.0, 0.1, -0.4, 0.7], [0.0, 0.0, 0.0, -0.5, 0.2, -2.5]],
                        dtype=torch.float64)
     assert torch.allclose(se3.euler_mat2vec(se3.euler_vec2mat(vec)), vec, atol=1e-12)
+
+
+def test_roll_pitch_yaw_known_answers_and_inverse():
+    # R = Rz(yaw) Ry(pitch) Rx(roll): a quarter turn of each axis alone, then a mixed one.
+    quarter = math.pi / 2
+    assert torch.allclose(se3.rotation_from_rpy(quarter, 0.0, 0.0),
+                          torch.tensor([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=torch.float64),
+                          atol=1e-15)
+    assert torch.allclose(se3.rotation_from_rpy(0.0, 0.0, quarter),
+                          torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=torch.float64),
+                          atol=1e-15)
+    roll, pitch, yaw = 0.1, -0.2, 2.5
+    rotation = se3.rotation_from_rpy(roll, pitch, yaw)
+    rx, ry, rz = (se3.so3_exp(torch.tensor(v, dtype=torch.float64))
+                  for v in ([roll, 0, 0], [0, pitch, 0], [0, 0, yaw]))
+    assert torch.allclose(rotation, rz @ ry @ rx, atol=1e-15)
+    # The inverse reads numpy and tensors alike, as plain floats.
+    for matrix, tol in ((rotation, 1e-12), (rotation.numpy(), 1e-12), (rotation.float(), 1e-6)):
+        angles = se3.rpy_from_rotation(matrix)
+        assert all(type(angle) is float for angle in angles)
+        assert angles == pytest.approx((roll, pitch, yaw), abs=tol)
+    # Beyond |pitch| = pi/2 the angles are another triple of the same rotation.
+    other = se3.rpy_from_rotation(se3.rotation_from_rpy(0.3, 2.0, -0.4))
+    assert other[1] == pytest.approx(math.pi - 2.0, abs=1e-12)
+    assert torch.allclose(se3.rotation_from_rpy(*other), se3.rotation_from_rpy(0.3, 2.0, -0.4),
+                          atol=1e-12)
