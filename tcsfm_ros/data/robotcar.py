@@ -86,14 +86,13 @@ def mosaic(rgb: np.ndarray, pattern: str = 'gbrg') -> np.ndarray:
 
 
 def euler_se3(x: float, y: float, z: float, roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Return the SDK's ``build_se3_transform``: ``[Rz(yaw) Ry(pitch) Rx(roll) | (x, y, z)]``."""
-    cr, sr, cp, sp, cy, sy = (np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch),
-                              np.cos(yaw), np.sin(yaw))
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    """Return the SDK's ``build_se3_transform`` ``[4,4]``: ``[Rz(yaw) Ry(pitch) Rx(roll) | t]``.
+
+    The SDK's ``euler_to_so3`` is ROS's fixed-axis roll-pitch-yaw,
+    :func:`tcsfm_ros.core.geometry.se3.rotation_from_rpy` (rad); ``t = (x, y, z)`` in m.
+    """
     out = np.eye(4)
-    out[:3, :3] = rz @ ry @ rx
+    out[:3, :3] = se3.rotation_from_rpy(roll, pitch, yaw).numpy()
     out[:3, 3] = (x, y, z)
     return out
 

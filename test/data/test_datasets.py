@@ -11,13 +11,15 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.datasets import (BagSequence, ImageFolder, kitti_raw_split_dataset,
                                      KittiOdometrySequence, KittiRawCalibration, KittiRawDrive,
                                      load_eigen_split, load_intrinsics_file, project_velodyne,
                                      read_kitti_poses, resize_depth, RobotCarSequence,
                                      ScanNetScene, SplitEntry, WindowDataset)
-from tcsfm_ros.data.robotcar import demosaic, euler_se3, mosaic
+from tcsfm_ros.data.robotcar import (CAMERA_T_OPTICAL, CameraModel, demosaic, euler_se3, mosaic,
+                                     read_extrinsics)
 from tcsfm_ros.data.windows import aspect_crop_box
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'core'))
@@ -26,6 +28,7 @@ from reference import shared_dir  # noqa: E402,I100
 DATA = shared_dir() / 'data'
 ODOMETRY = DATA / 'kitti_odometry'
 RAW = DATA / 'kitti_raw_depth'
+ROBOTCAR_SDK = DATA / 'robotcar_sdk'
 
 
 def _path_length(poses):
@@ -346,6 +349,53 @@ def test_euler_matches_the_sdk_order():
     ry = cv2.Rodrigues(np.array([0.0, pitch, 0.0]))[0]
     rz = cv2.Rodrigues(np.array([0.0, 0.0, yaw]))[0]
     np.testing.assert_allclose(rotation, rz @ ry @ rx, atol=1e-12)
+
+
+def _sdk_build_se3_transform(x, y, z, roll, pitch, yaw):
+    """Return the SDK's ``transform.build_se3_transform``, written out: ``R_z R_y R_x``."""
+    r_x = np.array([[1, 0, 0], [0, math.cos(roll), -math.sin(roll)],
+                    [0, math.sin(roll), math.cos(roll)]])
+    r_y = np.array([[math.cos(pitch), 0, math.sin(pitch)], [0, 1, 0],
+                    [-math.sin(pitch), 0, math.cos(pitch)]])
+    r_z = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0],
+                    [0, 0, 1]])
+    out = np.eye(4)
+    out[:3, :3] = r_z @ r_y @ r_x
+    out[:3, 3] = (x, y, z)
+    return out
+
+
+def test_the_real_sdk_extrinsics_read_as_the_sdk_builds_them():
+    paths = sorted((ROBOTCAR_SDK / 'extrinsics').glob('*.txt'))
+    assert len(paths) == 11
+    for path in paths:
+        values = [float(v) for v in path.read_text().split()]
+        np.testing.assert_allclose(read_extrinsics(path), _sdk_build_se3_transform(*values),
+                                   rtol=0, atol=1e-12, err_msg=path.name)
+    # The vehicle frame is the stereo camera's; the angles of a file come back out of its matrix.
+    np.testing.assert_array_equal(read_extrinsics(ROBOTCAR_SDK / 'extrinsics' / 'stereo.txt'),
+                                  np.eye(4))
+    mono_left = read_extrinsics(ROBOTCAR_SDK / 'extrinsics' / 'mono_left.txt')
+    np.testing.assert_array_equal(mono_left[:3, 3], [-0.0905, 1.6375, 0.2803])
+    assert se3.rpy_from_rotation(mono_left[:3, :3]) == pytest.approx((0.2079, -0.2339, 1.2321),
+                                                                     abs=1e-12)
+
+
+def test_the_real_sdk_camera_models_give_their_intrinsics(tmp_path):
+    # The SDK's look-up tables are not in the shared data: an empty file stands in, which the
+    # model opens only to undistort (not done here).
+    for name, first_line in (('stereo_narrow_left', (964.828979, 964.828979, 643.788025,
+                                                     484.407990)),
+                             ('mono_left', (400.0, 400.0, 500.107605, 511.461426))):
+        (tmp_path / f'{name}.txt').write_bytes((ROBOTCAR_SDK / 'models' / f'{name}.txt')
+                                               .read_bytes())
+        (tmp_path / f'{name}_distortion_lut.bin').write_bytes(b'')
+        model = CameraModel(tmp_path, name)
+        assert (model.fx, model.fy, model.cx, model.cy) == first_line
+        np.testing.assert_array_equal(model.camera_T_image, CAMERA_T_OPTICAL)
+        intrinsics = model.intrinsics(1280, 960)
+        assert (intrinsics.fx, intrinsics.cx, intrinsics.width) == (first_line[0],
+                                                                    first_line[2], 1280)
 
 
 # --- ScanNet fixture ------------------------------------------------------------------------
