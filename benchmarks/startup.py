@@ -93,6 +93,9 @@ def inner(spec_path: str) -> int:
             stop.wait(max(0.0, start + published[0] / CAMERA_HZ - time.monotonic()))
     camera_thread = threading.Thread(target=run_camera, daemon=True)
     camera_thread.start()
+    # A robot's camera driver has usually run for a while when the node (re)starts; a camera
+    # started with the node is the other case (lead 0): DDS discovery differs between them.
+    stop.wait(spec.get('camera_lead_s', 0.0))
     log_path = Path(spec['log'])
     command = [sys.executable, '-m', 'tcsfm_ros.ros.vo_node', '--ros-args',
                '-p', f'model_path:={spec["model"]}', '-p', 'device:=cpu',
@@ -167,13 +170,15 @@ def camera_profile(folder: Path, announce_s: float) -> Path:
 
 
 def run_once(model: dict, cache_dir: str, folder: Path, timeout_s: float,
-             profile: Optional[Path] = None) -> dict:
+             profile: Optional[Path] = None, camera_lead_s: float = 0.0) -> dict:
     """Start vo_node once in a fresh loopback namespace; return its timings.
 
-    ``profile``: the camera's Fast DDS profile (None: Fast DDS's defaults, as the node's).
+    ``profile``: the camera's Fast DDS profile (None: Fast DDS's defaults, as the node's);
+    ``camera_lead_s``: how long the camera publishes before the node's process starts.
     """
     spec = {'model': model['path'], 'preset': model.get('preset'), 'cache_dir': cache_dir,
-            'timeout_s': timeout_s, 'log': str(folder / 'node.log'),
+            'timeout_s': timeout_s, 'camera_lead_s': camera_lead_s,
+            'log': str(folder / 'node.log'),
             'out': str(folder / 'result.json')}
     spec_path = folder / 'spec.json'
     spec_path.write_text(json.dumps(spec))
@@ -182,7 +187,7 @@ def run_once(model: dict, cache_dir: str, folder: Path, timeout_s: float,
              f'RMW_IMPLEMENTATION=rmw_fastrtps_cpp '
              f'{sys.executable} {Path(__file__).resolve()} --inner {spec_path}')
     child = subprocess.run(['unshare', '-rn', 'sh', '-c', shell], capture_output=True,
-                           text=True, timeout=timeout_s + 120, cwd=str(REPO))
+                           text=True, timeout=timeout_s + camera_lead_s + 120, cwd=str(REPO))
     if not Path(spec['out']).exists():
         raise RuntimeError(f'startup run failed ({child.returncode}): {child.stderr[-3000:]}')
     result = json.loads(Path(spec['out']).read_text())
@@ -282,10 +287,14 @@ def _goal(model: str, row: dict) -> str:
     return text + ')'
 
 
-def _dds_label(announce_s: float) -> str:
+def _dds_label(announce_s: float, camera_lead_s: float = 0.0) -> str:
     if not announce_s:
-        return 'Fast DDS defaults (participants announce every 3 s)'
-    return f'the camera announces its participant every {announce_s:g} s'
+        label = 'Fast DDS defaults (participants announce every 3 s)'
+    else:
+        label = f'the camera announces its participant every {announce_s:g} s'
+    if camera_lead_s:
+        return f'{label}, the camera running {camera_lead_s:g} s before the node starts'
+    return label
 
 
 def render(results: dict) -> str:
@@ -358,6 +367,10 @@ def main(argv=None) -> int:
     parser.add_argument('--camera-announce', default='0,0.5',
                         help="comma-separated seconds between the camera's DDS participant "
                              "announcements (0: Fast DDS's default, 3 s)")
+    parser.add_argument('--camera-lead', default='0',
+                        help='comma-separated seconds the camera publishes before the node '
+                             "starts (0: they start together; a robot's camera usually runs "
+                             'long before a node restarts)')
     parser.add_argument('--inner', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.inner:
@@ -368,19 +381,22 @@ def main(argv=None) -> int:
         scratch = Path(scratch)
         models = [m for m in make_models(scratch, Path(args.layout))
                   if m['label'] in args.models.split(',')]
-        variants = [float(v) for v in args.camera_announce.split(',')]
-        profiles = {v: camera_profile(scratch, v) if v else None for v in variants}
+        announcements = [float(v) for v in args.camera_announce.split(',')]
+        profiles = {v: camera_profile(scratch, v) if v else None for v in announcements}
+        variants = [(announce_s, float(lead)) for announce_s in announcements
+                    for lead in args.camera_lead.split(',')]
         for trial in range(args.trials):
-            for announce_s in variants:
+            for announce_s, lead_s in variants:
                 for model in models:
                     cache = scratch / f'cache_{len(runs)}'
                     for condition in [c for c in CONDITIONS if c in args.conditions.split(',')]:
                         folder = scratch / f'run_{len(runs)}'
                         folder.mkdir()
                         result = run_once(model, 'none' if condition == 'off' else str(cache),
-                                          folder, args.timeout, profiles[announce_s])
+                                          folder, args.timeout, profiles[announce_s], lead_s)
                         result.update(model=model['label'], condition=condition,
-                                      trial=trial + 1, dds=_dds_label(announce_s))
+                                      trial=trial + 1, dds=_dds_label(announce_s, lead_s),
+                                      camera_lead_s=lead_s)
                         runs.append(result)
                         print(json.dumps({k: v for k, v in result.items() if k != 'log_tail'}),
                               flush=True)
