@@ -80,7 +80,7 @@ setup(
     entry_points={
         'console_scripts': [
             'tcsfm = tcsfm_ros.cli.main:main',
-            'vo_node = tcsfm_ros.ros.vo_node:main',
+            'vo_node = tcsfm_ros.ros.vo_node_main:main',
         ],
     },
 )

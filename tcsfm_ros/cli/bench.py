@@ -16,6 +16,7 @@ from pathlib import Path
 import sys
 
 from tcsfm_ros.bench import SECTIONS
+from tcsfm_ros.core.threads import prefer_passive_waiting
 
 #: Where the results go by default: ``benchmarks/`` of the checkout this package runs from.
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / 'benchmarks'
@@ -84,6 +85,7 @@ def add_parser(subparsers):
 
 def main(argv=None) -> int:
     """Run ``tcsfm bench`` on its own (``python -m tcsfm_ros.cli.bench``, benchmarks/gpu.sh)."""
+    prefer_passive_waiting()  # before anything loads torch (OpenMP reads it once)
     parser = argparse.ArgumentParser(prog='tcsfm bench')
     configure(parser)
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -22,10 +22,12 @@ Writes ``OUT/eval.md`` (the tables, with the per-frame cost of every mode) and
 import argparse
 import sys
 
+from tcsfm_ros.cli.arguments import size_torch_pools
+
 
 def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
-    from tcsfm_ros.core.config import ConfigError
+    from tcsfm_ros.core.config import ConfigError, parse_overrides
     from tcsfm_ros.evaluation.protocol import EvalError, run
     from tcsfm_ros.core.platforms import platform_overrides
     from tcsfm_ros.replay import ReplayError
@@ -33,6 +35,7 @@ def _run(args) -> int:
         # --platform under --set (a key the user names wins), recorded as the --set it is.
         args.set = [f'{key}={value}' for key, value in platform_overrides(args.platform).items()
                     if not any(item.startswith(key + '=') for item in args.set)] + args.set
+        size_torch_pools(parse_overrides(args.set))
         run(args)
     except (EvalError, CheckpointError, ConfigError, ReplayError, OSError, ValueError) as error:
         print(f'tcsfm eval: {error}', file=sys.stderr)

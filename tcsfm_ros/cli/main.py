@@ -6,6 +6,7 @@ import sys
 from tcsfm_ros import __version__
 from tcsfm_ros.cli import (bench, convert, demo, eval as eval_command, experiment, export,
                            overfit, play, replay, synth, train)
+from tcsfm_ros.core.threads import prefer_passive_waiting
 
 
 def build_parser():
@@ -23,7 +24,13 @@ def build_parser():
 
 
 def main(argv=None):
-    """Run ``tcsfm`` with ``argv`` (the process arguments when None) and return its status."""
+    """Run ``tcsfm`` with ``argv`` (the process arguments when None) and return its status.
+
+    First of all, before a subcommand loads torch: OpenMP's pools sleep instead of spinning
+    against other processes (:func:`~tcsfm_ros.core.threads.prefer_passive_waiting`; an
+    ``OMP_WAIT_POLICY`` the user set wins).
+    """
+    prefer_passive_waiting()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

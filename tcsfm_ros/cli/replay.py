@@ -7,6 +7,8 @@ A front end: the options become one :class:`tcsfm_ros.replay.ReplaySettings`. Se
 from pathlib import Path
 import sys
 
+from tcsfm_ros.cli.arguments import size_torch_pools
+
 
 def _run(args) -> int:
     from tcsfm_ros.core.checkpoint import CheckpointError
@@ -17,6 +19,7 @@ def _run(args) -> int:
     try:
         # --platform under --set: a key the user names wins over the preset.
         overrides = dict(platform_overrides(args.platform), **parse_overrides(args.set))
+        size_torch_pools(overrides)
         settings = ReplaySettings(
             image_topic=args.image_topic, info_topic=args.info_topic, gt_poses=args.gt,
             gt_topic=args.gt_topic, gt_parent=args.gt_parent, gt_child=args.gt_child,

@@ -16,6 +16,8 @@ import os
 from pathlib import Path
 import sys
 
+from tcsfm_ros.core.threads import prefer_passive_waiting
+
 
 def _resolve_config(args):
     """Return the training config from ``--config`` (or the resumed run's) plus overrides."""
@@ -89,6 +91,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def main(argv=None) -> int:
     """Run ``tcsfm train`` on its own (``python -m tcsfm_ros.cli.train``, torchrun ``-m``)."""
+    prefer_passive_waiting()  # before anything loads torch (OpenMP reads it once)
     parser = argparse.ArgumentParser(prog='tcsfm train')
     configure(parser)
     args = parser.parse_args(argv)

@@ -37,7 +37,7 @@ from torch import nn
 
 from tcsfm_ros.core.backend_cache import (BackendCache, cache_root, cpu_identity, entry_key,
                                           network_fingerprint, REBUILT)
-from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
+from tcsfm_ros.core.threads import ThreadSettings
 
 #: The backends of ``inference.backend``.
 BACKENDS = ('torch', 'onnxruntime', 'openvino')
@@ -399,9 +399,10 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
         device: the tracker's; another backend than torch needs the CPU.
         dtype: the tracker's; another backend than torch needs float32.
 
-    A non-zero ``inference.threads`` also sizes torch's own pools
-    (:func:`~tcsfm_ros.core.threads.apply_torch_threads`), so ``--set inference.threads=N``
-    holds for ``tcsfm replay``, ``eval`` and ``bench`` as for the node. The exported and
+    ``inference.threads`` sizes the runtimes' own sessions; torch's process-wide pools are
+    left as they are: the process's entry point sizes them once
+    (:func:`~tcsfm_ros.core.threads.apply_torch_threads`: ``vo_node``, and the ``tcsfm``
+    commands whose ``--set`` names ``inference.threads``). The exported and
     compiled networks are read from and written to the cache of ``inference.cache_dir``
     (:mod:`~tcsfm_ros.core.backend_cache`); each network's entry of ``what runs what`` says
     what the cache found (``cache``) and how long its runner took to make (``build_s``).
@@ -416,8 +417,6 @@ def tracker_forwards(inference, pft_on: bool, model, depth_network: nn.Module,
             raise BackendError(f'inference.backend: {backend} runs in float32; '
                                f'inference.dtype is {str(dtype).replace("torch.", "")}')
     threads = ThreadSettings.resolve(inference.threads, inference.inter_op_threads)
-    if inference.threads:  # given explicitly: torch's pools too (vo_node sizes them always)
-        apply_torch_threads(threads)
     root = cache_root(inference.cache_dir) if backend != 'torch' else None
     cache = BackendCache(root) if root is not None else None
     height, width = model.image_height, model.image_width

@@ -14,8 +14,16 @@ detector on the same robot) needs, and two spinning pools on the same cores stal
 Every backend here waits without spinning: ONNX Runtime with ``allow_spinning = 0`` on both
 pools, OpenVINO without CPU pinning, and PyTorch's OpenMP pool with ``OMP_WAIT_POLICY=PASSIVE``
 -- which OpenMP reads once, when PyTorch is loaded, so :func:`prefer_passive_waiting` must run
-before ``import torch``; the ``tcsfm`` command and ``vo_node`` call it first thing (their
-package ``__init__``), and an ``OMP_WAIT_POLICY`` the user set is kept.
+before ``import torch``. The process entry points call it first thing in their ``main()``,
+before they import anything that loads torch: ``tcsfm`` (:func:`tcsfm_ros.cli.main.main`,
+``python -m tcsfm_ros.cli.bench`` and ``.cli.train``), ``vo_node``
+(:mod:`tcsfm_ros.ros.vo_node_main`) and the bench's ROS harness
+(:mod:`tcsfm_ros.ros.bench_node`); importing a module of the package sets nothing. An
+``OMP_WAIT_POLICY`` the user set is kept.
+
+The pools are sized once per process, by its entry point, from the config's ``inference``
+section (:func:`apply_torch_threads`): ``vo_node`` always, the ``tcsfm`` commands where
+``--set inference.threads=N`` names them; making a tracker never changes them.
 
 Nothing here imports torch at import time.
 """

@@ -53,7 +53,7 @@ def base_T_camera(config: Config) -> np.ndarray:
 
 def node_command(model: Path, image_topic: str, info_topic: str, device: str) -> List[str]:
     """Return the argv that starts ``vo_node`` for the demo (a process, as on a robot)."""
-    return [sys.executable, '-m', 'tcsfm_ros.ros.vo_node', '--ros-args',
+    return [sys.executable, '-m', 'tcsfm_ros.ros.vo_node_main', '--ros-args',
             '-p', f'model_path:={model}', '-p', 'queue.mode:=all', '-p', f'device:={device}',
             '-r', f'image:={image_topic}', '-r', f'camera_info:={info_topic}']
 

@@ -278,13 +278,12 @@ def test_pft_keeps_the_depth_network_in_torch(backend):
     depth = DepthNetwork(8).eval()
     pose = EgomotionNetwork(channels=(8,) * 7).eval()
     inference = Config().inference.__class__(backend=backend, threads=1)
-    before = torch.get_num_threads()
-    try:
-        depth_fn, pose_fn, what = tracker_forwards(inference, True, model, depth, pose, 'cpu',
-                                                   torch.float32)
-        assert torch.get_num_threads() == 1 == what['depth']['intra_op']  # torch's pool too
-    finally:
-        torch.set_num_threads(before)
+    before = (torch.get_num_threads(), torch.get_num_interop_threads())
+    depth_fn, pose_fn, what = tracker_forwards(inference, True, model, depth, pose, 'cpu',
+                                               torch.float32)
+    # torch's process-wide pools are the entry point's to size, once: a tracker leaves them.
+    assert (torch.get_num_threads(), torch.get_num_interop_threads()) == before
+    assert what['depth']['intra_op'] == before[0] and what['egomotion']['intra_op'] == 1
     assert depth_fn is depth and what['depth']['backend'] == 'torch'
     assert 'pft.mode' in what['depth']['note'] and what['egomotion']['backend'] == backend
     with pytest.raises(BackendError, match='inference.backend: .* runs in float32'):
