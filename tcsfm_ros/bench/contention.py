@@ -14,6 +14,9 @@ trials alone, and the worst trial.
 Variants compare the waiting policy and the backends: torch with OpenMP's default spinning
 (``GOMP_SPINCOUNT=300000``, what an unset ``OMP_WAIT_POLICY`` gives), torch with the passive
 policy ``tcsfm`` now asks for, and each installed runtime of ``inference.backend``.
+
+The bench knows no command line: the argv of one ``tcsfm replay`` comes from its caller
+(``replay_command``; ``tcsfm bench`` hands in :func:`tcsfm_ros.cli.bench.replay_command`).
 """
 
 import json
@@ -23,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
@@ -55,7 +58,17 @@ def variants(installed: List[str]) -> List[Dict[str, object]]:
     return rows
 
 
-def _competitor(name: str, limit_s: float) -> subprocess.Popen:
+#: ``(bag, out folder, inference.backend, inference.threads, max frames or None) -> argv`` of
+#: one ``tcsfm replay`` process that writes ``metrics.json`` and ``odom_T_base.kitti.txt``.
+ReplayCommand = Callable[[str, Path, str, int, Optional[int]], List[str]]
+
+
+def start_competitor(name: str, limit_s: float) -> subprocess.Popen:
+    """Start the competitor ``name`` of :data:`COMPETITORS`, a process bounded by ``limit_s``.
+
+    It runs with OpenMP's defaults (the waiting settings of this process dropped), as another
+    program on the robot would; the caller terminates it when the measurement ends.
+    """
     dropped = ('OMP_WAIT_POLICY', 'GOMP_SPINCOUNT', 'OMP_NUM_THREADS')
     env = {k: v for k, v in os.environ.items() if k not in dropped}
     code = COMPETITORS[name].replace('LIMIT', repr(float(limit_s)))
@@ -63,16 +76,12 @@ def _competitor(name: str, limit_s: float) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def replay_once(bag: str, out: Path, variant, threads: int, max_frames: Optional[int],
-                timeout_s: float) -> Dict[str, object]:
+def replay_once(replay_command: ReplayCommand, bag: str, out: Path, variant, threads: int,
+                max_frames: Optional[int], timeout_s: float) -> Dict[str, object]:
     """Run ``tcsfm replay`` once in a process of its own; return its timing and trajectory."""
     env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'GOMP_SPINCOUNT')}
     env.update(variant['env'], OMP_NUM_THREADS=str(threads))
-    command = [sys.executable, '-m', 'tcsfm_ros.cli.main', 'replay', str(bag), '--out',
-               str(out), '--quiet', '--no-video', '--overwrite', '--no-auto-gt', '--set',
-               f'inference.backend={variant["backend"]}', f'inference.threads={threads}']
-    if max_frames:
-        command += ['--max-frames', str(max_frames)]
+    command = replay_command(bag, out, variant['backend'], threads, max_frames)
     started = time.perf_counter()
     try:
         child = subprocess.run(command, env=env, capture_output=True, text=True,
@@ -92,21 +101,22 @@ def replay_once(bag: str, out: Path, variant, threads: int, max_frames: Optional
             'trajectory': np.loadtxt(out / 'odom_T_base.kitti.txt').reshape(-1, 3, 4)}
 
 
-def run_variant(bag: str, variant, threads: int, trials: int, max_frames: Optional[int],
-                timeout_s: float) -> Dict[str, object]:
+def run_variant(replay_command: ReplayCommand, bag: str, variant, threads: int, trials: int,
+                max_frames: Optional[int], timeout_s: float) -> Dict[str, object]:
     """Run one variant alone and beside each competitor, ``trials`` times each."""
     results = {}
     with tempfile.TemporaryDirectory() as folder:
         for situation in ['alone'] + list(COMPETITORS):
             rows = []
             for trial in range(trials):
-                competitor = None if situation == 'alone' else _competitor(situation,
-                                                                           timeout_s)
+                competitor = None if situation == 'alone' else start_competitor(situation,
+                                                                                timeout_s)
                 try:
                     if competitor is not None:
                         time.sleep(COMPETITOR_START_S)
-                    rows.append(replay_once(bag, Path(folder) / f'{len(results)}_{trial}',
-                                            variant, threads, max_frames, timeout_s))
+                    rows.append(replay_once(replay_command, bag,
+                                            Path(folder) / f'{len(results)}_{trial}', variant,
+                                            threads, max_frames, timeout_s))
                 finally:
                     if competitor is not None:
                         competitor.terminate()
@@ -138,17 +148,21 @@ def _summarise(variant, results) -> Dict[str, object]:
     return out
 
 
-def contention_section(quick: bool, threads: int, bag: Optional[str]) -> Dict[str, object]:
-    """Run the ``contention`` section on ``bag`` (skipped without one)."""
+def contention_section(quick: bool, threads: int, bag: Optional[str],
+                       replay_command: Optional[ReplayCommand]) -> Dict[str, object]:
+    """Run the ``contention`` section on ``bag`` (skipped without one or a ``replay_command``)."""
     from tcsfm_ros.core.backends import available_backends
     if not bag or not Path(bag).exists():
         return {'skipped': f'no bag to replay ({bag or "--data DIR with bags/kitti06_0-50"})'}
+    if replay_command is None:
+        return {'skipped': 'no replay command (tcsfm bench gives the one of tcsfm replay)'}
     trials, max_frames, timeout_s = (1, 4, 300.0) if quick else (3, None, 600.0)
     chosen = variants(available_backends())
     if quick:
         chosen = chosen[1:2]
     started = time.perf_counter()
-    runs = [run_variant(bag, v, threads, trials, max_frames, timeout_s) for v in chosen]
+    runs = [run_variant(replay_command, bag, v, threads, trials, max_frames, timeout_s)
+            for v in chosen]
     return {'bag': str(bag), 'threads': threads, 'trials': trials, 'max_frames': max_frames,
             'competitors': list(COMPETITORS), 'cores': len(os.sched_getaffinity(0)),
             'runs': runs, 'wall_s': time.perf_counter() - started}

@@ -16,7 +16,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from tcsfm_ros.bench.contention import _competitor, COMPETITOR_START_S, COMPETITORS
+from tcsfm_ros.bench.contention import COMPETITOR_START_S, COMPETITORS, start_competitor
 
 #: Frames timed per size (the first frame starts the tracks and is not timed).
 FRAMES = 40
@@ -91,7 +91,7 @@ def geometry_section(quick: bool, data: Optional[str]) -> Dict[str, object]:
         for name, (images, k, motions) in inputs.items():
             rows = {'alone': time_stage(images, k, motions)}
             for situation in COMPETITORS:
-                competitor = _competitor(situation, 600.0)
+                competitor = start_competitor(situation, 600.0)
                 try:
                     time.sleep(COMPETITOR_START_S)
                     rows[situation] = time_stage(images, k, motions)

@@ -1,30 +1,21 @@
 """The ``node`` section of ``tcsfm bench``: vo_node's overhead over real ROS 2, ROS-free here.
 
 Image-in -> Odometry-out latency of ``vo_node`` minus the tracker's own time, and the sustained
-frame rate in ``latest`` and ``all`` modes. The ROS part (the node and the camera harness) is
-:mod:`tcsfm_ros.ros.bench_node`, the package's rclpy code; this module starts it in a
-loopback-only network namespace of its own (``unshare -rn``, ``ROS_DOMAIN_ID``
-:data:`NODE_DOMAIN_ID`) and turns the stamps it records into figures (ms).
+frame rate in ``latest`` and ``all`` modes. The ROS part (the node and the camera harness, and
+the process that runs them in a loopback-only network namespace of its own) is
+:mod:`tcsfm_ros.ros.bench_node`, which ``tcsfm bench`` hands to :func:`node_section` as its
+``node_driver``; this module knows nothing of ROS: it says what to measure (the spec of each
+run) and turns the stamps recorded into figures (ms).
 """
 
-import importlib.util
-import json
-from pathlib import Path
-import subprocess
-import sys
-import tempfile
-from typing import Dict
+from typing import Callable, Dict, Optional
 
 from tcsfm_ros.bench.timing import KITTI_INTRINSICS, KITTI_SIZE, summary
 
-#: The DDS domain of the node benchmark's private network namespace.
-NODE_DOMAIN_ID = 93
 # Half-resolution KITTI colour (rgb8, 340 kB): with the default Fast DDS transports an image
 # over ~512 kB (the shared-memory segment) goes by UDP, where a best-effort subscription
 # (`latest` mode's sensor-data QoS) loses most full-size 1226x370 rgb8 frames on loopback.
 NODE_IMAGE_SIZE = (185, 613)
-#: Where ``python -m tcsfm_ros...`` finds the package (the folder that holds ``tcsfm_ros/``).
-_PACKAGE_PARENT = Path(__file__).resolve().parents[2]
 SHIPPED_ARCH = {'image_height': 64, 'image_width': 192, 'encoder_width': 16,
                 'egomotion_channels': [16, 16, 32, 32, 64, 64, 64]}
 FULL_ARCH = {}  # the default ModelConfig: the authors' architecture at 192x640
@@ -96,10 +87,18 @@ def node_result(raw, spec) -> Dict[str, object]:
     return out
 
 
-def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
-    """Run the node benchmark in a loopback-only network namespace (``unshare -rn``)."""
-    if importlib.util.find_spec('rclpy') is None:
-        return {'skipped': 'rclpy is not importable'}
+def node_section(quick: bool, threads: int,
+                 node_driver: Optional[Callable[[Dict[str, object]], Dict[str, object]]],
+                 archs=None) -> Dict[str, object]:
+    """Run the node benchmark: one ``node_driver(spec)`` per architecture, then the figures.
+
+    ``node_driver`` runs vo_node and its camera for one spec and returns the raw records
+    (:func:`node_result`'s ``raw``): :func:`tcsfm_ros.ros.bench_node.run_driver`, which
+    ``tcsfm bench`` hands in where rclpy is importable; None: the section is skipped.
+    """
+    if node_driver is None:
+        return {'skipped': 'no ROS harness (tcsfm bench runs tcsfm_ros.ros.bench_node where '
+                           'rclpy is importable)'}
     # (label, architecture, vo_node's executor): the shipped size also with the Python
     # single-threaded executor, the one an rclpy older than Kilted has (the A/B of the hand-off).
     archs = archs or ([('tiny (quick test)', {'image_height': 64, 'image_width': 192,
@@ -119,20 +118,7 @@ def node_section(quick: bool, threads: int, archs=None) -> Dict[str, object]:
                 'sustained_frames': 8 if quick else (12 if full else 60),
                 'rate_hz': 30.0, 'timeout_s': 60.0, 'drain_s': 60.0 if not full else 120.0,
                 'harness_timeout_s': 600}
-        with tempfile.TemporaryDirectory() as folder:
-            spec['out'] = str(Path(folder) / 'node.json')
-            spec_path = Path(folder) / 'spec.json'
-            spec_path.write_text(json.dumps(spec))
-            inner = (f'ip link set lo up && ROS_DOMAIN_ID={NODE_DOMAIN_ID} '
-                     f'RMW_IMPLEMENTATION=rmw_fastrtps_cpp {sys.executable} -m '
-                     f'tcsfm_ros.ros.bench_node --driver {spec_path}')
-            command = ['unshare', '-rn', 'sh', '-c', inner]
-            child = subprocess.run(command, capture_output=True, text=True, timeout=900,
-                                   cwd=str(_PACKAGE_PARENT))
-            if child.returncode != 0:
-                raise RuntimeError(f'node benchmark failed ({child.returncode}): '
-                                   f'{child.stderr[-3000:]}')
-            result = node_result(json.loads(Path(spec['out']).read_text()), spec)
+        result = node_result(node_driver(spec), spec)
         result['label'] = label
         result['conditions'] = (
             f'vo_node (executor {result["executor"]}, as its main; inference.backend auto: '

@@ -3,6 +3,11 @@
 :func:`run_bench` runs the sections a :class:`BenchSettings` selects and returns the results
 dict; :func:`write_results` writes it (and the markdown report, with the GPU figures committed
 next to it as ``gpu_*.json``).
+
+The bench knows no command line and no ROS: the processes two sections measure are started by
+what its caller hands in (``tcsfm bench``, :mod:`tcsfm_ros.cli.bench`): ``replay_command``,
+the argv of one ``tcsfm replay`` (``contention``), and ``node_driver``, which runs the ROS
+harness of :mod:`tcsfm_ros.ros.bench_node` (``node``).
 """
 
 import dataclasses
@@ -12,11 +17,11 @@ from pathlib import Path
 import platform
 import subprocess
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 from tcsfm_ros.bench.accuracy import accuracy_section, BenchError, kitti_root
 from tcsfm_ros.bench.backends import backends_section
-from tcsfm_ros.bench.contention import contention_section
+from tcsfm_ros.bench.contention import contention_section, ReplayCommand
 from tcsfm_ros.bench.geometry import geometry_section
 from tcsfm_ros.bench.node import node_section
 from tcsfm_ros.bench.report import render, TARGETS, verdicts
@@ -76,8 +81,16 @@ def _conditions() -> Dict[str, object]:
             'tcsfm_train_processes': len(others), 'python': platform.python_version()}
 
 
-def run_bench(settings: BenchSettings) -> Dict[str, object]:
-    """Run the selected sections and return the results dict (see :func:`write_results`)."""
+def run_bench(settings: BenchSettings, replay_command: Optional[ReplayCommand] = None,
+              node_driver: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None
+              ) -> Dict[str, object]:
+    """Run the selected sections and return the results dict (see :func:`write_results`).
+
+    ``replay_command``: the argv of one ``tcsfm replay``
+    (:data:`~tcsfm_ros.bench.contention.ReplayCommand`); ``node_driver``: runs the node
+    benchmark of one spec (:func:`~tcsfm_ros.bench.node.node_section`). Without one, its
+    section is skipped and says so.
+    """
     import torch
 
     from tcsfm_ros.core.device import select_device
@@ -97,13 +110,14 @@ def run_bench(settings: BenchSettings) -> Dict[str, object]:
     if 'contention' in settings.sections:
         print('contention ...', flush=True)
         bag = str(Path(settings.data) / CONTENTION_BAG) if settings.data else None
-        results['contention'] = contention_section(settings.quick, settings.threads, bag)
+        results['contention'] = contention_section(settings.quick, settings.threads, bag,
+                                                   replay_command)
     if 'geometry' in settings.sections:
         print('geometry ...', flush=True)
         results['geometry'] = geometry_section(settings.quick, settings.data)
     if 'node' in settings.sections:
         print('node ...', flush=True)
-        results['node'] = node_section(settings.quick, settings.threads)
+        results['node'] = node_section(settings.quick, settings.threads, node_driver)
     if 'accuracy' in settings.sections:
         print('accuracy ...', flush=True)
         results['accuracy'] = accuracy_section(settings.quick, settings.threads,

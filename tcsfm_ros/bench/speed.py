@@ -36,7 +36,7 @@ def speed_at(model, device, reps: int, pft_reps: int, pft_epochs: int, tracker_f
     import torch
 
     from tcsfm_ros.core.coupling import source_T_target_from_vector
-    from tcsfm_ros.core.geometry import camera as camera_module
+    from tcsfm_ros.core.geometry.camera import clear_pixel_grids
     from tcsfm_ros.core.geometry.warp import inverse_warp
     work = Workload(model, device)
     refine = has_refine_setting()
@@ -64,7 +64,7 @@ def speed_at(model, device, reps: int, pft_reps: int, pft_epochs: int, tracker_f
             lambda: inverse_warp(both, depths, pose, ks, work.convention), device, reps))
 
         def uncached_warp():
-            camera_module._GRID_CACHE.clear()
+            clear_pixel_grids()
             return inverse_warp(both, depths, pose, ks, work.convention)
         stages['warp_fwd_inv_grid_rebuilt'] = summary(measure(uncached_warp, device, reps))
     egomotion, frame, forward_only, flops = {}, {}, {}, {}

@@ -9,11 +9,18 @@ The protocol is :mod:`tcsfm_ros.bench`; this is its command line. Examples::
 ``--data`` is the test-data folder that holds ``kitti_odometry/`` (the real KITTI excerpts)
 and ``bags/kitti06_0-50``; the ``accuracy`` section needs it, ``contention`` replays the bag
 (skipped without it), the others do not.
+
+The processes the bench measures are started from here, where the command line and the ROS
+side are known: :func:`replay_command` (one ``tcsfm replay``, the ``contention`` section) and
+:func:`tcsfm_ros.ros.bench_node.run_driver` (vo_node over DDS, the ``node`` section) are
+handed to :func:`tcsfm_ros.bench.run_bench`, so the bench itself knows neither.
 """
 
 import argparse
+import importlib.util
 from pathlib import Path
 import sys
+from typing import List, Optional
 
 from tcsfm_ros.bench import SECTIONS
 from tcsfm_ros.core.threads import prefer_passive_waiting
@@ -45,6 +52,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-markdown', action='store_true', help='write the JSON only')
 
 
+def replay_command(bag: str, out: Path, backend: str, threads: int,
+                   max_frames: Optional[int]) -> List[str]:
+    """Return the argv of one ``tcsfm replay`` of ``bag`` into ``out`` (the contention section).
+
+    Quiet, no video, no automatic ground truth; ``inference.backend`` and ``inference.threads``
+    set; at most ``max_frames`` frames (None: all).
+    """
+    command = [sys.executable, '-m', 'tcsfm_ros.cli.main', 'replay', str(bag), '--out',
+               str(out), '--quiet', '--no-video', '--overwrite', '--no-auto-gt', '--set',
+               f'inference.backend={backend}', f'inference.threads={threads}']
+    if max_frames:
+        command += ['--max-frames', str(max_frames)]
+    return command
+
+
 def run(args, argv) -> int:
     """Run ``tcsfm bench`` with parsed ``args`` (``argv``: its own arguments, for the record)."""
     from tcsfm_ros.bench import BenchError, BenchSettings, run_bench, write_results
@@ -57,7 +79,10 @@ def run(args, argv) -> int:
     except BenchError as error:
         print(f'tcsfm bench: {error}', file=sys.stderr)
         return 2
-    results = run_bench(settings)
+    node_driver = None  # the node section needs rclpy (skipped, saying so, without it)
+    if importlib.util.find_spec('rclpy') is not None:
+        from tcsfm_ros.ros.bench_node import run_driver as node_driver
+    results = run_bench(settings, replay_command, node_driver)
     name = args.name or ('results_quick' if args.quick else 'results')
     written = write_results(results, args.out, name, markdown=not args.no_markdown)
     if not args.no_markdown:

@@ -1,12 +1,15 @@
 """The ROS 2 part of ``tcsfm bench``'s node section: vo_node and a camera over real DDS.
 
-Two processes, started by :func:`tcsfm_ros.bench.node.node_section` inside a
-loopback-only network namespace of its own (``unshare -rn``): :func:`driver` runs
-:class:`~tcsfm_ros.ros.vo_node.VoNode` (timing its tracker) with the executor vo_node's main
-uses, and starts :func:`harness` in a child, the camera that publishes rgb8 images with their
-CameraInfo and records when each Odometry comes back. Both write plain JSON; the figures are
-computed ROS-free by :mod:`tcsfm_ros.bench.node`. Run as
-``python -m tcsfm_ros.ros.bench_node --driver SPEC.json`` (the harness: ``--harness``).
+Two processes, inside a loopback-only network namespace of their own (``unshare -rn``,
+``ROS_DOMAIN_ID`` :data:`NODE_DOMAIN_ID`), started by :func:`run_driver`, which ``tcsfm bench``
+(:mod:`tcsfm_ros.cli.bench`) hands to :func:`tcsfm_ros.bench.node.node_section`: :func:`driver`
+runs :class:`~tcsfm_ros.ros.vo_node.VoNode` (timing its tracker) with the executor vo_node's
+main uses, and starts :func:`harness` in a child, the camera that publishes rgb8 images with
+their CameraInfo and records when each Odometry comes back. Both write plain JSON; the figures
+are computed ROS-free by :mod:`tcsfm_ros.bench.node`, which knows nothing of this module. Run
+as ``python -m tcsfm_ros.ros.bench_node --driver SPEC.json`` (the harness: ``--harness``).
+Light at import (rclpy and torch are imported where used): :func:`main` sets OpenMP's waiting
+policy before either loads.
 """
 
 import argparse
@@ -21,6 +24,12 @@ import time
 
 from tcsfm_ros.bench.node import node_camera
 from tcsfm_ros.bench.timing import texture_frames
+from tcsfm_ros.core.threads import prefer_passive_waiting
+
+#: The DDS domain of the node benchmark's private network namespace.
+NODE_DOMAIN_ID = 93
+#: Where ``python -m tcsfm_ros...`` finds the package (the folder that holds ``tcsfm_ros/``).
+PACKAGE_PARENT = Path(__file__).resolve().parents[2]
 
 
 def _messages(image, stamp: int, camera):
@@ -227,8 +236,34 @@ def driver(spec_path) -> int:
     return 0
 
 
+def run_driver(spec) -> dict:
+    """Run :func:`driver` for ``spec`` in a loopback-only network namespace; return its records.
+
+    The node section's ``node_driver`` (:func:`tcsfm_ros.bench.node.node_section`): ``spec``
+    without ``out`` (a temporary file is used); returns what :func:`driver` wrote. Raises
+    RuntimeError with the end of its stderr when the driver fails.
+    """
+    with tempfile.TemporaryDirectory() as folder:
+        spec = dict(spec, out=str(Path(folder) / 'node.json'))
+        spec_path = Path(folder) / 'spec.json'
+        spec_path.write_text(json.dumps(spec))
+        inner = (f'ip link set lo up && ROS_DOMAIN_ID={NODE_DOMAIN_ID} '
+                 f'RMW_IMPLEMENTATION=rmw_fastrtps_cpp {sys.executable} -m '
+                 f'tcsfm_ros.ros.bench_node --driver {spec_path}')
+        child = subprocess.run(['unshare', '-rn', 'sh', '-c', inner], capture_output=True,
+                               text=True, timeout=900, cwd=str(PACKAGE_PARENT))
+        if child.returncode != 0:
+            raise RuntimeError(f'node benchmark failed ({child.returncode}): '
+                               f'{child.stderr[-3000:]}')
+        return json.loads(Path(spec['out']).read_text())
+
+
 def main(argv=None) -> int:
-    """Entry point of ``python -m tcsfm_ros.ros.bench_node``: ``--driver`` or ``--harness``."""
+    """Entry point of ``python -m tcsfm_ros.ros.bench_node``: ``--driver`` or ``--harness``.
+
+    OpenMP's waiting policy first, before the role imports rclpy and torch.
+    """
+    prefer_passive_waiting()
     parser = argparse.ArgumentParser(prog='python -m tcsfm_ros.ros.bench_node')
     role = parser.add_mutually_exclusive_group(required=True)
     role.add_argument('--driver', metavar='SPEC_JSON', help='run vo_node and the harness')

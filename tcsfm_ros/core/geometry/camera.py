@@ -121,6 +121,11 @@ def pixel_grid(height: int, width: int, dtype=torch.float32, device=None) -> tor
     return grid
 
 
+def clear_pixel_grids() -> None:
+    """Forget the grids :func:`pixel_grid` cached: the next call of each size builds its own."""
+    _GRID_CACHE.clear()
+
+
 def backproject(depth: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """Lift every pixel to a 3-D point in the camera frame.
 
