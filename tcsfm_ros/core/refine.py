@@ -19,7 +19,8 @@ the target better. The method is Levenberg-Marquardt on SE(3):
   gives ``delta``, and the update is ``T <- T Exp(-delta)``;
 * Jacobian, analytic and constant per level: ``J = grad G_t(p) . dpi/dP (P_t) . [I | -[P_t]x]``
   (image gradient x pinhole projection Jacobian x SE(3) generators); the same formula at any
-  ``T`` (source gradient at ``p_s``, ``P_s = T P_t``) is :func:`residual_and_jacobian`;
+  ``T`` (source gradient at ``p_s``, ``P_s = T P_t``) is :func:`residual_and_jacobian`
+  (:func:`pose_jacobian`);
 * robust weight: Huber on ``r`` (iteratively re-weighted), valid-pixel mask from the warp;
 * step control: LM damping ``(H + lambda diag H) delta = -g``; a step is accepted only if the
   robust cost fell, else it is undone and ``lambda`` grows ten-fold;
@@ -144,42 +145,9 @@ def image_gradients(image: torch.Tensor, convention: WarpConvention) -> torch.Te
     return torch.cat([du, dv], dim=1)
 
 
-def bilinear_gradients(image: torch.Tensor, grid: torch.Tensor,
-                       convention: WarpConvention) -> torch.Tensor:
-    """Return the exact derivative ``[B,2,h,w]`` (d/du, d/dv) of bilinear sampling at ``grid``.
-
-    What autograd computes through ``grid_sample`` (inside the image; at the outermost half
-    pixel the clamped border makes it differ). Used to check the analytic Jacobian; the
-    optimiser uses the smoother :func:`image_gradients`.
-    """
-    convention = WarpConvention(convention)
-    height, width = image.shape[-2:]
-    x, y = grid[..., 0], grid[..., 1]
-    if convention is WarpConvention.EXACT:
-        x_pix, y_pix = (x + 1) * (width - 1) / 2, (y + 1) * (height - 1) / 2
-        du_factor, dv_factor = 1.0, 1.0
-    else:
-        x_pix, y_pix = ((x + 1) * width - 1) / 2, ((y + 1) * height - 1) / 2
-        du_factor, dv_factor = width / (width - 1), height / (height - 1)
-    zero_column = torch.zeros_like(image[..., :1])
-    zero_row = torch.zeros_like(image[..., :1, :])
-    forward_u = torch.cat([image[..., 1:] - image[..., :-1], zero_column], dim=-1)
-    forward_v = torch.cat([image[..., 1:, :] - image[..., :-1, :], zero_row], dim=-2)
-
-    def at(values, xs, ys):
-        grid_pix = torch.stack([2 * xs / (width - 1) - 1, 2 * ys / (height - 1) - 1], dim=-1)
-        padding = 'border' if convention is WarpConvention.EXACT else 'zeros'
-        return F.grid_sample(values, grid_pix, mode='bilinear', padding_mode=padding,
-                             align_corners=True)
-
-    du = at(forward_u, torch.floor(x_pix), y_pix) * du_factor
-    dv = at(forward_v, x_pix, torch.floor(y_pix)) * dv_factor
-    return torch.cat([du, dv], dim=1)
-
-
 def residual_and_jacobian(target: torch.Tensor, source: torch.Tensor, target_depth: torch.Tensor,
                           source_T_target: torch.Tensor, k: torch.Tensor,
-                          convention: WarpConvention, exact_gradient: bool = False):
+                          convention: WarpConvention):
     """Linearise the grey residual ``G_s(p_s) - G_t(p)`` at ``source_T_target``, one warp.
 
     Args:
@@ -189,26 +157,35 @@ def residual_and_jacobian(target: torch.Tensor, source: torch.Tensor, target_dep
         source_T_target: ``[B,4,4]`` current warp transform.
         k: ``[B,3,3]`` intrinsics of this resolution.
         convention: the model's warp convention.
-        exact_gradient: use :func:`bilinear_gradients` (autograd's derivative) instead of the
-            sampled central differences (:func:`image_gradients`).
 
     Returns:
-        ``(residual [B,N], jacobian [B,N,6], valid [B,N] bool)``, ``N = h w``; the Jacobian is
-        with respect to the left perturbation ``Exp(delta) source_T_target``, ``delta`` =
-        [rho, omega] in the source camera frame. With ``source = target`` and the identity it
-        is the inverse-compositional Jacobian of :func:`build_pyramid`.
+        ``(residual [B,N], jacobian [B,N,6], valid [B,N] bool)``, ``N = h w``; the Jacobian
+        (:func:`pose_jacobian`) uses the source's central differences
+        (:func:`image_gradients`) sampled with it. With ``source = target`` and the identity
+        it is the inverse-compositional Jacobian of :func:`build_pyramid`.
 
     """
-    stacked = source if exact_gradient else torch.cat(
-        [source, image_gradients(source, convention)], dim=1)
+    stacked = torch.cat([source, image_gradients(source, convention)], dim=1)
     warp = inverse_warp(stacked, target_depth, source_T_target, k, convention)
-    batch, _, height, width = target_depth.shape
     sampled = warp.image.flatten(2)
     residual = sampled[:, 0] - target.flatten(1)
-    if exact_gradient:
-        gradient = bilinear_gradients(source, warp.grid, convention).flatten(2)
-    else:
-        gradient = sampled[:, 1:]
+    return residual, pose_jacobian(sampled[:, 1:], warp, k), warp.valid.flatten(1) > 0
+
+
+def pose_jacobian(gradient: torch.Tensor, warp, k: torch.Tensor) -> torch.Tensor:
+    """Return ``d G_s(p_s) / d delta`` ``[B,N,6]`` from the image gradient at the warped pixels.
+
+    Args:
+        gradient: ``[B,2,N]`` (d/du, d/dv) of the source at each target pixel's warped position
+            (per unit of the warp's pixel coordinate), ``N = h w``.
+        warp: the :func:`~tcsfm_ros.core.geometry.warp.inverse_warp` result at the current
+            transform (its ``grid`` ``[B,h,w,2]`` and ``projected_depth`` ``[B,1,h,w]``).
+        k: ``[B,3,3]`` intrinsics of this resolution.
+
+    The perturbation is the left one, ``Exp(delta) source_T_target``, ``delta`` = [rho, omega]
+    in the source camera frame: image gradient x pinhole projection Jacobian x SE(3) generators.
+    """
+    _, height, width, _ = warp.grid.shape
     grad_u, grad_v = gradient[:, 0], gradient[:, 1]
     # Pixel position from the grid (both conventions normalise by W-1), z from the warp.
     u = (warp.grid[..., 0].flatten(1) + 1) * (width - 1) / 2
@@ -218,12 +195,10 @@ def residual_and_jacobian(target: torch.Tensor, source: torch.Tensor, target_dep
     x, y = (u - cx) / fx, (v - cy) / fy
     inv_z = 1.0 / warp.projected_depth.flatten(1)
     gu, gv = grad_u * fx, grad_v * fy
-    jacobian = torch.stack([
+    return torch.stack([
         gu * inv_z, gv * inv_z, -(gu * x + gv * y) * inv_z,
         -gu * x * y - gv * (1 + y * y), gu * (1 + x * x) + gv * x * y, -gu * y + gv * x,
     ], dim=-1)
-    valid = warp.valid.flatten(1) > 0
-    return residual, jacobian, valid
 
 
 def _downsample_k(k: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from tcsfm_ros.core.coupling import source_T_target_from_vector
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.geometry.warp import inverse_warp, WarpConvention
-from tcsfm_ros.core.refine import (build_pyramid, refine_pose, RefineSettings,
+from tcsfm_ros.core.refine import (build_pyramid, pose_jacobian, refine_pose, RefineSettings,
                                    residual_and_jacobian, vector_from_source_T_target)
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.street import StreetScene
@@ -112,6 +112,46 @@ def _smooth_image(batch, height, width, seed, dtype=torch.float64):
     return 0.2 + 0.6 * image.clamp(0, 1)
 
 
+def bilinear_gradients(image, grid, convention):
+    """Return the exact derivative ``[B,2,h,w]`` (d/du, d/dv) of bilinear sampling at ``grid``.
+
+    What autograd computes through ``grid_sample`` (inside the image; at the outermost half
+    pixel the clamped border makes it differ): the reference the analytic Jacobian is checked
+    against; the optimiser uses the smoother central differences (``refine.image_gradients``).
+    """
+    convention = WarpConvention(convention)
+    height, width = image.shape[-2:]
+    x, y = grid[..., 0], grid[..., 1]
+    if convention is WarpConvention.EXACT:
+        x_pix, y_pix = (x + 1) * (width - 1) / 2, (y + 1) * (height - 1) / 2
+        du_factor, dv_factor = 1.0, 1.0
+    else:
+        x_pix, y_pix = ((x + 1) * width - 1) / 2, ((y + 1) * height - 1) / 2
+        du_factor, dv_factor = width / (width - 1), height / (height - 1)
+    zero_column = torch.zeros_like(image[..., :1])
+    zero_row = torch.zeros_like(image[..., :1, :])
+    forward_u = torch.cat([image[..., 1:] - image[..., :-1], zero_column], dim=-1)
+    forward_v = torch.cat([image[..., 1:, :] - image[..., :-1, :], zero_row], dim=-2)
+
+    def at(values, xs, ys):
+        grid_pix = torch.stack([2 * xs / (width - 1) - 1, 2 * ys / (height - 1) - 1], dim=-1)
+        padding = 'border' if convention is WarpConvention.EXACT else 'zeros'
+        return F.grid_sample(values, grid_pix, mode='bilinear', padding_mode=padding,
+                             align_corners=True)
+
+    du = at(forward_u, torch.floor(x_pix), y_pix) * du_factor
+    dv = at(forward_v, x_pix, torch.floor(y_pix)) * dv_factor
+    return torch.cat([du, dv], dim=1)
+
+
+def exact_residual_and_jacobian(target, source, depth, transform, k, convention):
+    """Return :func:`residual_and_jacobian` with the exact derivative of bilinear sampling."""
+    warp = inverse_warp(source, depth, transform, k, convention)
+    gradient = bilinear_gradients(source, warp.grid, convention).flatten(2)
+    residual = warp.image.flatten(2)[:, 0] - target.flatten(1)
+    return residual, pose_jacobian(gradient, warp, k), warp.valid.flatten(1) > 0
+
+
 @pytest.mark.parametrize('convention', list(WarpConvention))
 def test_analytic_jacobian_matches_autograd_in_float64(convention):
     torch.manual_seed(0)
@@ -123,8 +163,8 @@ def test_analytic_jacobian_matches_autograd_in_float64(convention):
     transform = se3.exp(torch.tensor([[0.05, -0.02, 0.1, 0.01, -0.02, 0.005],
                                       [-0.03, 0.01, -0.2, -0.01, 0.015, 0.0]],
                                      dtype=torch.float64))
-    residual, jacobian, valid = residual_and_jacobian(target, source, depth, transform, k,
-                                                      convention, exact_gradient=True)
+    residual, jacobian, valid = exact_residual_and_jacobian(target, source, depth, transform,
+                                                            k, convention)
 
     def residual_at(delta):
         warp = inverse_warp(source, depth, se3.exp(delta) @ transform, k, convention)
@@ -157,8 +197,8 @@ def test_jacobian_matches_finite_differences_and_the_pyramid_holds_the_ic_jacobi
     # Off the pixel grid (bilinear sampling is not differentiable exactly on it).
     transform = se3.exp(torch.tensor([[0.013, -0.021, 0.05, 0.003, -0.004, 0.002]],
                                      dtype=torch.float64))
-    _, jacobian, valid = residual_and_jacobian(image, image, depth, transform, k,
-                                               WarpConvention.EXACT, exact_gradient=True)
+    _, jacobian, valid = exact_residual_and_jacobian(image, image, depth, transform, k,
+                                                     WarpConvention.EXACT)
     for axis in range(6):
         step = torch.zeros(batch, 6, dtype=torch.float64)
         step[0, axis] = 1e-7
