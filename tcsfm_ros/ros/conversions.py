@@ -1,8 +1,10 @@
-"""ROS 2 messages built from the pipeline's numpy/Intrinsics values (messages only).
+"""ROS 2 (rclpy) messages built from the pipeline's numpy/Intrinsics values (messages only).
 
-What goes into them (twist, covariance, REP-118 depth, the path) is computed once, by
-:class:`tcsfm_ros.pipeline.FramePipeline`; rotations go through
-:mod:`tcsfm_ros.core.geometry.rotations`.
+The values (twist, covariance, REP-118 depth, the path) are computed once, by
+:class:`tcsfm_ros.pipeline.FramePipeline`; what goes into each field (a pose's position and
+quaternion, the covariance layout, the 32FC1 bytes, the CameraInfo's K, R, P, D) is
+:mod:`tcsfm_ros.data.bags.messages`' content functions, which the bag writer wraps into rosbags
+messages the same way: these functions only put it into rclpy's classes.
 """
 
 import functools
@@ -16,7 +18,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.core.geometry.rotations import matrix_to_quaternion
+from tcsfm_ros.data.bags.messages import (camera_info_content, depth_image_content,
+                                          odometry_content, pose_content, PoseContent)
 from tcsfm_ros.data.bags.typestores import newest_typestore
 
 #: Encapsulation ids of plain CDR (big, little endian), the format of rmw_fastrtps and
@@ -55,14 +58,16 @@ def from_cdr(serialized: bytes, msgtype: str, msg_class):
                          f'{type(error).__name__}: {error}') from None
 
 
+def _fill_pose(pose: Pose, content: PoseContent) -> Pose:
+    position, orientation = pose.position, pose.orientation
+    position.x, position.y, position.z = content.position
+    orientation.x, orientation.y, orientation.z, orientation.w = content.orientation
+    return pose
+
+
 def pose_message(transform: np.ndarray, into: Optional[Pose] = None) -> Pose:
     """Return a geometry_msgs Pose for a ``[4,4]`` transform (m); fills ``into`` if given."""
-    pose = Pose() if into is None else into
-    position, orientation = pose.position, pose.orientation
-    position.x, position.y, position.z = np.asarray(transform[:3, 3], np.float64).tolist()
-    orientation.x, orientation.y, orientation.z, orientation.w = matrix_to_quaternion(
-        transform[:3, :3]).tolist()
-    return pose
+    return _fill_pose(Pose() if into is None else into, pose_content(transform))
 
 
 def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,
@@ -76,43 +81,40 @@ def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,
     one (every field is set; a publisher copies a message when it publishes, so one message
     can be reused: constructing an Odometry's nested messages costs more than filling them).
     """
+    content = odometry_content(odom_T_base, covariance, linear, angular)
     msg = Odometry() if into is None else into
     msg.header = header
     msg.child_frame_id = child_frame
-    pose_message(odom_T_base, msg.pose.pose)
-    covariance = np.asarray(covariance, dtype=np.float64).reshape(36)
-    msg.pose.covariance = covariance
-    msg.twist.covariance = covariance
+    _fill_pose(msg.pose.pose, content.pose)
+    msg.pose.covariance = content.covariance
+    msg.twist.covariance = content.covariance
     twist = msg.twist.twist
-    twist.linear.x, twist.linear.y, twist.linear.z = np.asarray(linear, np.float64).tolist()
-    twist.angular.x, twist.angular.y, twist.angular.z = np.asarray(angular, np.float64).tolist()
+    twist.linear.x, twist.linear.y, twist.linear.z = content.linear
+    twist.angular.x, twist.angular.y, twist.angular.z = content.angular
     return msg
 
 
 def depth_message(header, depth: np.ndarray) -> Image:
     """Build a 32FC1 Image of REP-118 depth ``[H,W]`` float32 m (NaN invalid, +Inf far)."""
-    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    content = depth_image_content(depth)
     msg = Image()
     msg.header = header
-    msg.height, msg.width = depth.shape
-    msg.encoding = '32FC1'
+    msg.height, msg.width, msg.encoding = content.height, content.width, content.encoding
     msg.is_bigendian = 0
-    msg.step = 4 * depth.shape[1]
-    msg.data = depth.tobytes()
+    msg.step = content.step
+    msg.data = content.data.tobytes()
     return msg
 
 
 def camera_info_message(header, intrinsics: Intrinsics) -> CameraInfo:
     """Build the CameraInfo of an undistorted image with ``intrinsics``."""
+    content = camera_info_content(intrinsics)
     msg = CameraInfo()
     msg.header = header
-    msg.width, msg.height = intrinsics.width, intrinsics.height
-    msg.distortion_model = 'plumb_bob'
-    msg.d = [0.0] * 5
-    msg.k = [intrinsics.fx, 0.0, intrinsics.cx, 0.0, intrinsics.fy, intrinsics.cy, 0.0, 0.0, 1.0]
-    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    msg.p = [intrinsics.fx, 0.0, intrinsics.cx, 0.0, 0.0, intrinsics.fy, intrinsics.cy, 0.0,
-             0.0, 0.0, 1.0, 0.0]
+    msg.width, msg.height = content.width, content.height
+    msg.distortion_model = content.distortion_model
+    msg.d, msg.k, msg.r, msg.p = (content.d.tolist(), content.k.tolist(), content.r.tolist(),
+                                  content.p.tolist())
     return msg
 
 
@@ -120,20 +122,19 @@ def pose_stamped(header, transform: np.ndarray) -> PoseStamped:
     """Build a PoseStamped of ``transform`` in ``header.frame_id``."""
     msg = PoseStamped()
     msg.header = header
-    msg.pose = pose_message(transform)
+    pose_message(transform, msg.pose)
     return msg
 
 
 def transform_stamped(header, child_frame: str, transform: np.ndarray) -> TransformStamped:
     """Build the TF of ``child_frame`` in ``header.frame_id``."""
+    position, orientation = pose_content(transform)
     msg = TransformStamped()
     msg.header = header
     msg.child_frame_id = child_frame
-    pose = pose_message(transform)
-    msg.transform.translation.x = pose.position.x
-    msg.transform.translation.y = pose.position.y
-    msg.transform.translation.z = pose.position.z
-    msg.transform.rotation = pose.orientation
+    translation, rotation = msg.transform.translation, msg.transform.rotation
+    translation.x, translation.y, translation.z = position
+    rotation.x, rotation.y, rotation.z, rotation.w = orientation
     return msg
 
 

@@ -17,8 +17,8 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import Header  # noqa: E402
 
 from tcsfm_ros.camera.images import COMPRESSED_MSGTYPE, decode_image, IMAGE_MSGTYPE  # noqa: E402
+from tcsfm_ros.data.bags.records import CAMERA_INFO_MSGTYPE  # noqa: E402
 from tcsfm_ros.ros import conversions  # noqa: E402
-from tcsfm_ros.ros.vo_node import CAMERA_INFO_MSGTYPE  # noqa: E402
 
 
 def _image(encoding, height, width, channels, itemsize, padding, bigendian, seed):
@@ -111,3 +111,65 @@ def test_a_reused_odometry_serializes_like_a_new_one():
         assert fresh.pose.pose.position.x == pose[0, 3]
         assert fresh.twist.twist.angular.z == angular[2]
         np.testing.assert_array_equal(fresh.twist.covariance, covariance)
+
+
+def _same_fields(ours, theirs, where=''):
+    """Assert two rosbags messages hold the same values, field by field (NaN equal to NaN)."""
+    if isinstance(ours, np.ndarray):
+        assert ours.dtype == theirs.dtype and ours.tobytes() == theirs.tobytes(), where
+    elif hasattr(ours, '__dataclass_fields__'):
+        for name in ours.__dataclass_fields__:
+            _same_fields(getattr(ours, name), getattr(theirs, name), f'{where}.{name}')
+    elif isinstance(ours, list):
+        assert len(ours) == len(theirs), where
+        for index, (a, b) in enumerate(zip(ours, theirs)):
+            _same_fields(a, b, f'{where}[{index}]')
+    else:
+        assert ours == theirs, (where, ours, theirs)
+
+
+def test_the_node_publishes_what_the_bag_writer_writes():
+    """The rclpy messages and the rosbags messages of the same values agree field by field."""
+    from tcsfm_ros.core.geometry.camera import Intrinsics
+    from tcsfm_ros.data.bags import messages
+    from tcsfm_ros.data.bags.typestores import newest_typestore
+    store = newest_typestore()
+    types = store.types
+    rng = np.random.default_rng(11)
+    stamp_ns = 1_700_000_000_123_456_789
+    pose = np.eye(4)
+    angle = 2.9  # near a half turn: the quaternion's branch matters
+    pose[:2, :2] = [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+    pose[:3, 3] = rng.normal(size=3)
+    covariance = rng.normal(size=36)
+    linear, angular = rng.normal(size=3), rng.normal(size=3)
+    depth = rng.uniform(1.0, 80.0, (4, 6)).astype(np.float32)
+    depth[0, 0], depth[1, 2] = np.nan, np.inf
+    intrinsics = Intrinsics(40.0, 41.0, 2.5, 1.5, 6, 4)
+    header = Header(frame_id='odom')
+    header.stamp.sec, header.stamp.nanosec = messages.stamp_content(stamp_ns)
+    bag_header = messages.header_msg(types, stamp_ns, 'odom')
+    pairs = {
+        'nav_msgs/msg/Odometry': (
+            conversions.odometry_message(header, 'base_link', pose, covariance, linear, angular),
+            messages.odometry_msg(types, bag_header, 'base_link', messages.odometry_content(
+                pose, covariance, linear, angular))),
+        'geometry_msgs/msg/TransformStamped': (
+            conversions.transform_stamped(header, 'base_link', pose),
+            types['geometry_msgs/msg/TransformStamped'](
+                header=bag_header, child_frame_id='base_link',
+                transform=messages.transform_msg(types, pose))),
+        'geometry_msgs/msg/PoseStamped': (
+            conversions.pose_stamped(header, pose),
+            types['geometry_msgs/msg/PoseStamped'](header=bag_header,
+                                                   pose=messages.pose_msg(types, pose))),
+        IMAGE_MSGTYPE: (conversions.depth_message(header, depth),
+                        messages.image_msg(types, bag_header,
+                                           messages.depth_image_content(depth))),
+        CAMERA_INFO_MSGTYPE: (conversions.camera_info_message(header, intrinsics),
+                              messages.camera_info_msg(types, bag_header, intrinsics)),
+    }
+    for msgtype, (published, written) in pairs.items():
+        _same_fields(store.deserialize_cdr(serialize_message(published), msgtype),
+                     store.deserialize_cdr(store.serialize_cdr(written, msgtype), msgtype),
+                     msgtype)

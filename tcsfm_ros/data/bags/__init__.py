@@ -40,7 +40,8 @@ Modules: :mod:`.records` (the dataclasses, message type names, :class:`BagError`
 :mod:`.sqlite_recovery` read damaged MCAP / sqlite3 files, :mod:`.typestores` the message
 definitions), :mod:`.reader` (:class:`BagReader`), :mod:`.tf_chain` (TF chain resolution),
 :mod:`.messages` (message <-> numpy conversions, including :func:`pose_msg_to_matrix`, the one
-pose message -> matrix conversion) and :mod:`.writer` (:func:`write_bag`, :class:`BagWriter`).
+pose message -> matrix conversion, and the content of every message built, which the node's
+rclpy messages share) and :mod:`.writer` (:func:`write_bag`, :class:`BagWriter`).
 Every public name is importable from ``tcsfm_ros.data.bags``.
 """
 

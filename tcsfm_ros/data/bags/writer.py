@@ -14,9 +14,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from tcsfm_ros.camera.images import IMAGE_MSGTYPE
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.bags.messages import (camera_info_msg, ground_truth_msg, header_msg,
-                                          image_fields, image_msg, pose_msg, time_msg,
-                                          transform_msg, vector_msg)
+from tcsfm_ros.data.bags.messages import (camera_info_msg, depth_image_content, ground_truth_msg,
+                                          header_msg, image_content, image_msg, odometry_content,
+                                          odometry_msg, pose_msg, time_msg, transform_msg)
 from tcsfm_ros.data.bags.records import (CAMERA_INFO_MSGTYPE, CameraFrame, CameraInfoData,
                                          CLOCK_MSGTYPE, DEPTH_ENCODING, ODOMETRY_MSGTYPE,
                                          PATH_MSGTYPE, POSE_STAMPED_MSGTYPE, PoseSample,
@@ -131,7 +131,7 @@ def _write(writer, store, frames, poses, image_topic, info_topic, gt_topic, fram
             raise ValueError(f'frame {frame.index}: stamp {stamp} ns is negative or earlier '
                              f'than the previous frame ({last_stamp} ns)')
         last_stamp = stamp
-        fields = image_fields(frame)
+        content = image_content(frame)
         info = _frame_camera_info(frame)
         while pose_index < len(poses) and int(poses[pose_index].stamp_ns) <= stamp:
             put(gt_topic, gt_msgtype, ground_truth_msg(types, poses[pose_index], gt_msgtype),
@@ -143,7 +143,7 @@ def _write(writer, store, frames, poses, image_topic, info_topic, gt_topic, fram
         put(info_topic, CAMERA_INFO_MSGTYPE,
             camera_info_msg(types, header_msg(types, stamp, frame_name), info), stamp)
         put(image_topic, IMAGE_MSGTYPE,
-            image_msg(types, header_msg(types, stamp, frame_name), *fields), stamp)
+            image_msg(types, header_msg(types, stamp, frame_name), content), stamp)
         count += 1
     for pose in poses[pose_index:]:
         put(gt_topic, gt_msgtype, ground_truth_msg(types, pose, gt_msgtype), int(pose.stamp_ns))
@@ -243,22 +243,15 @@ class BagWriter:
 
     # -- the VO node's messages -----------------------------------------------------------
     def write_odometry(self, topic: str, stamp_ns: int, frame_id: str, child_frame_id: str,
-                       parent_T_child: np.ndarray, pose_covariance: Sequence[float],
-                       linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0),
-                       twist_covariance: Optional[Sequence[float]] = None) -> None:
-        """Write a ``nav_msgs/msg/Odometry`` (36-value row-major covariances)."""
-        types = self.types
-        twist_covariance = pose_covariance if twist_covariance is None else twist_covariance
-        twist = types['geometry_msgs/msg/Twist'](linear=vector_msg(types, linear),
-                                                 angular=vector_msg(types, angular))
-        msg = types[ODOMETRY_MSGTYPE](
-            header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id,
-            pose=types['geometry_msgs/msg/PoseWithCovariance'](
-                pose=self.pose(parent_T_child),
-                covariance=np.asarray(pose_covariance, dtype=np.float64).reshape(36)),
-            twist=types['geometry_msgs/msg/TwistWithCovariance'](
-                twist=twist,
-                covariance=np.asarray(twist_covariance, dtype=np.float64).reshape(36)))
+                       parent_T_child: np.ndarray, covariance: Sequence[float],
+                       linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0)) -> None:
+        """Write a ``nav_msgs/msg/Odometry``: :func:`.messages.odometry_content`.
+
+        ``covariance`` (36 values, row-major 6x6) is the pose's and the twist's, as the node
+        publishes it.
+        """
+        msg = odometry_msg(self.types, self.header(stamp_ns, frame_id), child_frame_id,
+                           odometry_content(parent_T_child, covariance, linear, angular))
         self.write(topic, ODOMETRY_MSGTYPE, msg, stamp_ns)
 
     def write_path(self, topic: str, stamp_ns: int, frame_id: str,
@@ -275,24 +268,19 @@ class BagWriter:
         """Write a raw ``sensor_msgs/msg/Image``: 32FC1 for float32 ``HxW``, else as write_bag."""
         image = np.asarray(image)
         if image.dtype == np.float32 and image.ndim == 2:
-            encoding, step = encoding or DEPTH_ENCODING, 4 * image.shape[1]
-            if encoding != DEPTH_ENCODING:
+            if (encoding or DEPTH_ENCODING) != DEPTH_ENCODING:
                 raise ValueError(f'a float32 image is written as 32FC1, not {encoding!r}')
-            data = np.ascontiguousarray(image.astype('<f4')).reshape(-1).view(np.uint8)
-            height, width = image.shape
+            content = depth_image_content(image)
         else:
-            frame = CameraFrame(0, stamp_ns, image, encoding or '', frame_id, None)
-            encoding, height, width, step, data = image_fields(frame)
-        msg = image_msg(self.types, self.header(stamp_ns, frame_id), encoding, height, width,
-                        step, data)
+            content = image_content(CameraFrame(0, stamp_ns, image, encoding or '', frame_id,
+                                                None))
+        msg = image_msg(self.types, self.header(stamp_ns, frame_id), content)
         self.write(topic, IMAGE_MSGTYPE, msg, stamp_ns)
 
     def write_camera_info(self, topic: str, stamp_ns: int, frame_id: str,
                           camera: 'Intrinsics | CameraInfoData') -> None:
         """Write a ``sensor_msgs/msg/CameraInfo`` (pinhole, D = 0 for plain intrinsics)."""
-        info = camera if isinstance(camera, CameraInfoData) else \
-            CameraInfoData.from_intrinsics(camera)
-        msg = camera_info_msg(self.types, self.header(stamp_ns, frame_id), info)
+        msg = camera_info_msg(self.types, self.header(stamp_ns, frame_id), camera)
         self.write(topic, CAMERA_INFO_MSGTYPE, msg, stamp_ns)
 
     def write_transform(self, topic: str, stamp_ns: int, parent: str, child: str,
