@@ -19,7 +19,7 @@ from tcsfm_ros.core.session import TRACKED, TrackingSession
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, CameraInfoData, PoseSample
 from tcsfm_ros.evaluation.trajectory import read_kitti, read_tum
-from tcsfm_ros.replay import (find_default_model, node_config, OUTPUT_FILES, parse_overrides,
+from tcsfm_ros.replay import (find_default_model, OUTPUT_FILES, parse_overrides,
                               replay, ReplayError, segment_lengths)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
@@ -210,11 +210,6 @@ def test_config_overrides_and_default_model(tmp_path):
                                  'camera.base_T_camera_xyz=[0.1, 0, 1.5]'])
     assert overrides == {'egomotion.iterations': 1, 'scale.mode': 'fixed',
                          'camera.base_T_camera_xyz': (0.1, 0, 1.5)}
-    # The node resets the core sections to its parameter defaults: so does replay.
-    saved = Config(model=TINY, egomotion=EgomotionConfig(iterations=2))
-    config = node_config(saved, overrides)
-    assert config.model == TINY and config.egomotion.iterations == 1
-    assert node_config(saved).egomotion.iterations == Config().egomotion.iterations
     with pytest.raises(ReplayError, match='section'):
         parse_overrides(['iterations'])
     found = find_default_model()

@@ -9,7 +9,7 @@ from typing import Callable, Optional
 from tcsfm_ros.demo.drive import (DEFAULT_FRAMES, DEFAULT_MOVING_OBJECTS, DEFAULT_SEED, DEMO_FILES,
                                   DemoError, DemoRun)
 from tcsfm_ros.demo.outputs import write_outputs
-from tcsfm_ros.replay import node_config, OUTPUT_FILES, ReplayResult
+from tcsfm_ros.replay import OUTPUT_FILES, ReplayResult
 from tcsfm_ros.shipped_model import find_shipped_model, no_model_message
 
 
@@ -71,7 +71,7 @@ def run_demo(out, model=None, frames: int = DEFAULT_FRAMES, seed: int = DEFAULT_
     out.mkdir(parents=True, exist_ok=True)
     _clear(out)
     run = DemoRun(out, model_path, rate, device, time.monotonic())
-    run.config = node_config(load_checkpoint(model_path).config)
+    run.config = load_checkpoint(model_path).run_config  # what vo_node runs it with
     run.render(frames, seed, moving_objects, log)
     live = run.live(node_timeout_s, idle_timeout_s, log)
     result = write_outputs(run, live, preview_every, video)

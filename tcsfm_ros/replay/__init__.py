@@ -33,14 +33,14 @@ from tcsfm_ros.replay.ground_truth import (evaluate_against_ground_truth, Ground
 from tcsfm_ros.replay.previews import depth_colour, DepthPreviews, plot_trajectories
 from tcsfm_ros.replay.results import FrameRecord, ReplayResult, RunInfo, write_results
 from tcsfm_ros.replay.run import replay, ReplayWriter
-from tcsfm_ros.replay.settings import (BASE_FRAME, find_default_model, node_config, ODOM_FRAME,
+from tcsfm_ros.replay.settings import (BASE_FRAME, find_default_model, ODOM_FRAME,
                                        OUTPUT_FILES, parse_overrides, PATH_MAX_LENGTH,
                                        ReplayError, ReplaySettings, ReplayStopped,
                                        select_device, TOPICS)
 
 __all__ = ['BASE_FRAME', 'depth_colour', 'depth_for_message', 'DepthPreviews',
            'evaluate_against_ground_truth', 'find_default_model', 'FrameRecord', 'GroundTruth',
-           'json_safe', 'node_config', 'ODOM_FRAME', 'OUTPUT_FILES', 'parse_overrides',
+           'json_safe', 'ODOM_FRAME', 'OUTPUT_FILES', 'parse_overrides',
            'PATH_MAX_LENGTH', 'plot_trajectories', 'replay', 'ReplayError', 'ReplayResult',
            'ReplaySettings', 'ReplayStopped', 'ReplayWriter', 'RunInfo', 'segment_lengths',
            'select_device', 'TOPICS', 'twist', 'write_results']

@@ -84,8 +84,8 @@ class ReplaySettings:
         preset: config preset for the authors' checkpoints (``'authors_kitti'``).
         networks: ``(depth, egomotion)`` modules to use instead of a checkpoint (with
             ``config``, which is then used as is).
-        config: the full config with injected ``networks`` (else :func:`node_config` of the
-            checkpoint's).
+        config: the full config with injected ``networks`` (else the checkpoint's
+            :attr:`~tcsfm_ros.core.checkpoint.Checkpoint.run_config`, what the node runs).
         overrides: dotted config overrides (``{'egomotion.iterations': 1}``) on top.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
         progress: show a tqdm progress bar with the rate.
@@ -170,23 +170,12 @@ def parse_overrides(items: Sequence[str]) -> Dict[str, Any]:
             for name, value in parsed.items()}
 
 
-def node_config(checkpoint_config: Config, overrides: Optional[Dict[str, Any]] = None) -> Config:
-    """Return the config the node would run: the checkpoint's model and loss, run defaults.
-
-    ``vo_node`` sets every ``egomotion``/``scale``/``pft``/``camera``/``input`` field from its
-    parameters (whose defaults are :meth:`Config.run_defaults`), so a checkpoint's own values are
-    not used; ``overrides`` are the parameters a user would set.
-    """
-    base = Config.run_defaults(checkpoint_config.model, checkpoint_config.loss)
-    return base.with_overrides(dict(overrides or {}))
-
-
 def resolve_model(settings: ReplaySettings) -> Tuple[Any, Config, Optional[Path]]:
     """Return ``(networks, config, model path or None)`` for the settings.
 
     A checkpoint (``model`` or the shipped one) gives its ``run_config`` (what the node runs:
-    :func:`node_config` for ours, the whole preset for the authors') with the overrides;
-    injected networks come with their ``config`` (overrides on top).
+    the run defaults with its model and loss for ours, the whole preset for the authors') with
+    the overrides; injected networks come with their ``config`` (overrides on top).
     """
     if settings.networks is not None:
         if settings.config is None:

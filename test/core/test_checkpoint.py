@@ -9,8 +9,8 @@ import torch
 
 from tcsfm_ros.core.checkpoint import (build_networks, Checkpoint, CheckpointError,
                                        load_checkpoint, save_checkpoint)
-from tcsfm_ros.core.config import Config, LossConfig, ModelConfig, Parameterisation, \
-    WarpConventionName
+from tcsfm_ros.core.config import Config, EgomotionConfig, LossConfig, ModelConfig, \
+    Parameterisation, WarpConventionName
 from tcsfm_ros.core.networks.depth import DepthNetwork
 from tcsfm_ros.core.networks.egomotion import EgomotionNetwork
 
@@ -520,3 +520,18 @@ def test_malicious_legacy_pickle_and_training_state_are_refused(tmp_path, layout
         _assert_names_file(error, state_path(path))
     assert 'Unsupported global' in str(error.value) or 'refused for safety' in str(error.value)
     assert not marker.exists(), 'loading ran the payload'
+
+
+def test_run_config_is_what_the_node_and_replay_run(tmp_path, authors_file):
+    # Ours: the embedded model and loss; how it was trained is not how a robot runs it.
+    trained = Config(model=SMALL, loss=LossConfig.authors_code(),
+                     egomotion=EgomotionConfig(iterations=2))
+    path = tmp_path / 'ours.pt'
+    save_checkpoint(path, trained, *build_networks(SMALL))
+    run = load_checkpoint(path).run_config
+    assert run == Config.run_defaults(SMALL, LossConfig.authors_code())
+    assert run.egomotion.iterations == Config().egomotion.iterations != 2
+    assert run.geometry.mode == 'essential' and run.geometry.step == 'road'
+    # The authors': their whole preset, the paper's pipeline.
+    assert load_checkpoint(authors_file[0], preset='authors_kitti').run_config == \
+        Config.authors_kitti()
