@@ -1,7 +1,7 @@
 """vo_node's start-up: seconds from the process's start to its first Odometry over DDS (issue 32).
 
 ``python benchmarks/startup.py [--trials 3] [--name startup]`` runs, for each trial and each
-model, ``vo_node`` three times as a robot starts it (``python -m tcsfm_ros.ros.vo_node
+model, ``vo_node`` three times as a robot starts it (``python -m tcsfm_ros.ros.vo_node_main
 --ros-args -p model_path:=...``, ``inference.backend`` its default ``auto``): with the backend
 cache off (``inference.cache_dir:=none``: every start exports and compiles, as before the cache),
 cold (an empty cache folder: export, compile and write) and warm (the same folder again). The
@@ -97,7 +97,7 @@ def inner(spec_path: str) -> int:
     # started with the node is the other case (lead 0): DDS discovery differs between them.
     stop.wait(spec.get('camera_lead_s', 0.0))
     log_path = Path(spec['log'])
-    command = [sys.executable, '-m', 'tcsfm_ros.ros.vo_node', '--ros-args',
+    command = [sys.executable, '-m', 'tcsfm_ros.ros.vo_node_main', '--ros-args',
                '-p', f'model_path:={spec["model"]}', '-p', 'device:=cpu',
                '-p', f'inference.cache_dir:={spec["cache_dir"]}']
     if spec.get('preset'):
@@ -304,7 +304,7 @@ def render(results: dict) -> str:
              f'{results["cpus"]} CPUs ({results.get("cpu", "")}); load average at the start '
              f'{"/".join(f"{v:.2f}" for v in results["load_start"])}, at the end '
              f'{"/".join(f"{v:.2f}" for v in results["load_end"])}.', '',
-             'Each start: `python -m tcsfm_ros.ros.vo_node` with the model, `device:=cpu`, '
+             'Each start: `python -m tcsfm_ros.ros.vo_node_main` with the model, `device:=cpu`, '
              '`inference.backend` auto (openvino here) and `inference.cache_dir` `none` (off: '
              'as before the cache) / a fresh folder (cold) / that folder again (warm), in a '
              'loopback-only namespace (`unshare -rn`, `lo` up, Fast DDS) with a camera '

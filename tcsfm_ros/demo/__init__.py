@@ -5,7 +5,7 @@ The README's main job, as a robot would run it:
 1. render a drive through the procedural synthetic world (:mod:`tcsfm_ros.data.synthetic`) at
    the model's input size into a rosbag2 (``input_bag/``: rgb8 Image + CameraInfo, the exact
    ``world_T_camera`` on ``/ground_truth/pose``, ``/clock``);
-2. start ``vo_node`` as its own process (``python -m tcsfm_ros.ros.vo_node``) with the model,
+2. start ``vo_node`` as its own process (``python -m tcsfm_ros.ros.vo_node_main``) with the model,
    ``queue.mode:=all`` (every frame processed) and the bag's camera topics remapped onto
    ``image``/``camera_info``; its log goes to ``vo_node.log``;
 3. play the bag into it over DDS (:func:`tcsfm_ros.ros.play.play`: reliable keep-all,
