@@ -150,3 +150,20 @@ def test_launch_file_passes_a_parameters_file_only_when_given(monkeypatch):
             dict(context, params_file=params_file, use_sim_time=use_sim_time))
         assert node.kwargs['executable'] == 'vo_node'
         assert node.kwargs['parameters'] == expected, params_file
+
+
+def test_what_a_robot_sets_is_the_robot_file_and_the_rest_is_tuning():
+    """docs/node.md's first table is config/vo_node.yaml's keys; the second, all the others."""
+    text = (ROOT / 'docs' / 'node.md').read_text(encoding='utf-8')
+    section = text.split(f'\n{REFERENCE_HEADING}\n', 1)[1].split('\n#', 1)[0]
+    robot, researcher = (
+        [line.split('`')[1] for line in part.splitlines() if line.startswith('| `')]
+        for part in section.split('**What a robot sets**\n', 1)[1].split(
+            '**What a researcher tunes**\n', 1))
+    data = yaml.safe_load((ROOT / 'config' / 'vo_node.yaml').read_text())
+    assert robot == list(_flatten(data['/**']['ros__parameters']))
+    assert sorted(robot + researcher) == sorted(default_parameters())
+    # The camera's mounting is the robot's; the method's sections are not.
+    assert 'scale.camera_height_m' in robot and 'camera.base_T_camera_rpy' in robot
+    method = ('egomotion', 'geometry', 'pft', 'input', 'inference', 'motion')
+    assert not [name for name in robot if name.split('.')[0] in method]
