@@ -6,7 +6,8 @@ one log line of its kind on ``/rosout`` (throttled), the node's ``last_problem``
 still give an Odometry. Faults are injected through wrapped networks (an exception, NaN/Inf
 outputs, ``torch.cuda.OutOfMemoryError``, a network that sleeps past ``diagnostics.stall_s``).
 Process tests start ``vo_node`` as robots do (a bad parameters file, a malicious checkpoint,
-SIGTERM while a frame is in hand). The soak test streams 5,000 small frames through one node.
+SIGTERM while a frame is in hand). The soak test streams 5,000 small frames through one node,
+and its replay twin plays the same input as a bag, both on the default backend (``auto``).
 """
 
 import os
@@ -470,6 +471,7 @@ def faulty_node():
     networks = (_Faulty(depth), _Faulty(egomotion))
     harness = Harness({'diagnostics.stall_s': 1.0}, networks=networks)
     harness.faulty = networks
+    harness.logged_at = {}  # log text -> when this node's line of that kind arrived
     try:
         yield harness
     finally:
@@ -477,15 +479,16 @@ def faulty_node():
 
 
 # (case, network index, mode, log text, diagnostics text, counter)
+# NaN and Inf log one kind of line: the other cases run between them (the throttle wait).
 FAULTS = [
-    ('exception', 0, 'raise', 'tracker failed (RuntimeError: injected fault',
-     'error: tracker failed', 'failed'),
     ('nan_depth', 0, 'nan', 'non-finite output: not published, tracker reset',
      'error: non-finite output', 'failed'),
-    ('inf_pose', 1, 'inf', 'non-finite output: not published, tracker reset',
-     'error: non-finite output', 'failed'),
+    ('exception', 0, 'raise', 'tracker failed (RuntimeError: injected fault',
+     'error: tracker failed', 'failed'),
     ('gpu_out_of_memory', 0, 'oom', 'tracker failed (out of GPU memory: CUDA out of memory',
      'error: out of memory', 'out_of_memory'),
+    ('inf_pose', 1, 'inf', 'non-finite output: not published, tracker reset',
+     'error: non-finite output', 'failed'),
 ]
 
 
@@ -495,6 +498,12 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
                                                                   log_text, diag_text,
                                                                   counter):
     h = faulty_node
+    # A fault of a kind the node logged less than PROBLEM_LOG_PERIOD_S ago would be throttled,
+    # and this one must log a line of its own: wait out that kind's period (only its own, from
+    # when the node logged it, no later than it arrived here).
+    logged_by = h.logged_at.get(log_text)
+    if logged_by is not None:
+        time.sleep(max(0.0, logged_by + PROBLEM_LOG_PERIOD_S + 0.2 - time.monotonic()))
     for _ in range(2):  # tracking (so the egomotion network runs on the faulty frame)
         h.odometry_for(h.send_good())
     logs, diagnostics = len(h.logs), len(h.diagnostics)
@@ -520,15 +529,12 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
         assert int(status[2]['out_of_memory']) >= 1
     lines = _logged_lines(h, logs, log_text)
     assert len(lines) == 1 and lines[0][0] == LOG_ERROR, h.logs[logs:]
+    h.logged_at[log_text] = lines[0][2]
     assert h.node._worker.is_alive()
     for _ in range(2):
         h.odometry_for(h.send_good())
     since = len(h.diagnostics)
     h.diagnostic(since, lambda d: d[1] in RUNNING, what='no problem reported again')
-    # The next fault of the same kind (NaN, then Inf) must log a line of its own, so wait out
-    # the throttle period from when the node logged this one (no later than it arrived here).
-    logged_by = lines[0][2]
-    time.sleep(max(0.0, logged_by + PROBLEM_LOG_PERIOD_S + 0.2 - time.monotonic()))
 
 
 def test_a_stalled_worker_is_reported(faulty_node):
@@ -717,7 +723,11 @@ def _soak_messages(count):
         stamp += PERIOD_NS
 
 
+# The soak runs the package's real default, ``inference.backend: auto`` (openvino where it is
+# installed, as on a robot; torch elsewhere): with the tiny model that tracks about twice as
+# fast as the suite's torch pin (test/conftest.py).
 @pytest.mark.slow
+@pytest.mark.auto_backend
 def test_soak_5000_frames_memory_path_and_latency_stay_bounded(tmp_path):
     path_max = 50
     h = Harness({'path.max_length': path_max}, keep=False)
@@ -780,6 +790,7 @@ def test_soak_5000_frames_memory_path_and_latency_stay_bounded(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.auto_backend
 def test_replay_of_the_soak_input_accounts_for_every_message(tmp_path):
     """The same input as a bag: every message is one pose or one gap with its reason."""
     bag = tmp_path / 'soak'
