@@ -6,12 +6,13 @@ complete leading messages are delivered and ``truncation`` says where and why th
 
 from pathlib import Path
 import struct
-from typing import Dict, Iterator, Optional, Sequence, Tuple
+from typing import Dict, Iterator, Sequence, Tuple
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
+from tcsfm_ros.data.bags.recovery import RecoveredFiles
 from tcsfm_ros.data.bags.typestores import typestore_from_definitions
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -20,7 +21,7 @@ STREAM_ERRORS = (McapError, EOFError, struct.error, ValueError, OverflowError, M
                  UnicodeDecodeError)
 
 
-class McapStreamSource:
+class McapStreamSource(RecoveredFiles):
     """Record-by-record reading of MCAP files whose end (summary, footer) is missing.
 
     The files are scanned once on construction: schemas, channels, the number of complete
@@ -28,18 +29,13 @@ class McapStreamSource:
     """
 
     def __init__(self, files: Sequence[Path]):
-        self.files = list(files)
+        super().__init__(files)
         self._channels: Dict[Tuple[int, int], Tuple[str, str]] = {}
-        self.message_count = 0
-        self.truncation: Optional[str] = None
-        self.valid = False
-        self._last_file = len(self.files) - 1
         schemas: Dict[Tuple[int, int], Schema] = {}
         for number, path in enumerate(self.files):
             with open(path, 'rb') as handle:
                 if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-                    self.truncation = f'{path.name} is not an MCAP file (no magic bytes)'
-                    self._last_file = number - 1
+                    self._stop(number - 1, f'{path.name} is not an MCAP file (no magic bytes)')
                     break
                 handle.seek(0)
                 self.valid = True
@@ -56,9 +52,8 @@ class McapStreamSource:
                             self.message_count += 1
                 except STREAM_ERRORS as err:
                     reason = f'{type(err).__name__}: {err}' if str(err) else type(err).__name__
-                    self.truncation = (f'{path.name} ends or breaks at byte {handle.tell()} '
-                                       f'({reason})')
-                    self._last_file = number
+                    self._stop(number, f'{path.name} ends or breaks at byte {handle.tell()} '
+                               f'({reason})')
                     break
         self.topics = sorted(set(self._channels.values()))
         self.typestore = self._build_typestore(schemas)
@@ -71,7 +66,7 @@ class McapStreamSource:
 
     def messages(self, topics: Sequence[str]) -> Iterator[Tuple[str, str, int, bytes]]:
         """Yield ``(topic, msgtype, log_time_ns, cdr_bytes)`` up to where the data stops."""
-        for number, path in enumerate(self.files[:self._last_file + 1]):
+        for number, path in self._readable_files():
             with open(path, 'rb') as handle:
                 try:
                     for record in StreamReader(handle, record_size_limit=2 ** 31).records:
@@ -81,10 +76,3 @@ class McapStreamSource:
                                 yield channel[0], channel[1], record.log_time, record.data
                 except STREAM_ERRORS:
                     return
-
-    def deserialize(self, raw, msgtype: str):
-        """Deserialise CDR bytes of ``msgtype`` with the typestore of the file's schemas."""
-        return self.typestore.deserialize_cdr(raw, msgtype)
-
-    def close(self):
-        """Do nothing: the files are opened per pass."""

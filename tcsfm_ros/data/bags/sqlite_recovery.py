@@ -3,12 +3,13 @@
 from contextlib import closing
 from pathlib import Path
 import sqlite3
-from typing import Dict, Iterator, Optional, Sequence, Tuple
+from typing import Dict, Iterator, Sequence, Tuple
 
+from tcsfm_ros.data.bags.recovery import RecoveredFiles
 from tcsfm_ros.data.bags.typestores import typestore_from_definitions
 
 
-class Sqlite3StreamSource:
+class Sqlite3StreamSource(RecoveredFiles):
     """Row-by-row reading of rosbag2 sqlite3 files that SQLite reports as damaged.
 
     rosbags counts every message when it opens a ``.db3``, so one damaged page makes the whole
@@ -21,12 +22,8 @@ class Sqlite3StreamSource:
     _QUERY = 'SELECT topic_id, timestamp, data FROM messages ORDER BY id'
 
     def __init__(self, files: Sequence[Path]):
-        self.files = list(files)
+        super().__init__(files)
         self._topics: Dict[Tuple[int, int], Tuple[str, str]] = {}
-        self.message_count = 0
-        self.truncation: Optional[str] = None
-        self.valid = False
-        self._last_file = len(self.files) - 1
         definitions = {}
         for number, path in enumerate(self.files):
             try:
@@ -46,9 +43,8 @@ class Sqlite3StreamSource:
                     for _ in db.execute(self._QUERY):
                         self.message_count += 1
             except sqlite3.DatabaseError as err:
-                self.truncation = (f'{path.name} is damaged after message {self.message_count} '
-                                   f'({type(err).__name__}: {err})')
-                self._last_file = number
+                self._stop(number, f'{path.name} is damaged after message {self.message_count} '
+                           f'({type(err).__name__}: {err})')
                 break
         self.topics = sorted(set(self._topics.values()))
         self.typestore = typestore_from_definitions(definitions, [m for _, m in self.topics])
@@ -59,7 +55,7 @@ class Sqlite3StreamSource:
 
     def messages(self, topics: Sequence[str]) -> Iterator[Tuple[str, str, int, bytes]]:
         """Yield ``(topic, msgtype, bag_time_ns, cdr_bytes)`` up to the first damaged page."""
-        for number, path in enumerate(self.files[:self._last_file + 1]):
+        for number, path in self._readable_files():
             try:
                 with closing(self._connect(path)) as db:
                     for topic_id, stamp, data in db.execute(self._QUERY):
@@ -68,10 +64,3 @@ class Sqlite3StreamSource:
                             yield topic[0], topic[1], int(stamp), bytes(data)
             except sqlite3.DatabaseError:
                 return
-
-    def deserialize(self, raw, msgtype: str):
-        """Deserialise CDR bytes of ``msgtype`` with the bag's (or the newest) definitions."""
-        return self.typestore.deserialize_cdr(raw, msgtype)
-
-    def close(self):
-        """Do nothing: the files are opened per pass."""
