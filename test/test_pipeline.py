@@ -14,7 +14,8 @@ from tcsfm_ros.core.config import (Config, EgomotionConfig, InputConfig, ModelCo
                                    Parameterisation, ScaleConfig)
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
-from tcsfm_ros.pipeline import depth_for_message, FramePipeline, REJECTED, SKIPPED, TRACKED, twist
+from tcsfm_ros.pipeline import (depth_for_message, FramePipeline, PENDING, REJECTED, SKIPPED,
+                                TRACKED, twist)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
 from oracle import (HEIGHT, INTRINSICS, MAX_DEPTH, MIN_DEPTH, oracle_networks,  # noqa: E402,I100
@@ -96,8 +97,9 @@ def test_tracked_frames_give_pose_twist_depth_and_a_bounded_path(sequence):
     far = raw >= output.max_range_m
     assert np.isposinf(output.depth[far]).all()
     assert np.array_equal(output.depth[~far & (raw > 0)], raw[~far & (raw > 0)])
-    assert [stamp for stamp, _ in output.path] == [o.stamp_ns for o in outputs[-3:]]
-    assert np.array_equal(output.path[-1][1], output.odom_T_base)
+    # The one path: the pipeline's, bounded, up to and with the last frame (no per-frame copy).
+    assert [stamp for stamp, _ in pipeline.path] == [o.stamp_ns for o in outputs[-3:]]
+    assert pipeline.path[-1][1] is output.odom_T_base
 
 
 def test_the_camera_travels_with_the_frame(sequence):
@@ -140,15 +142,22 @@ def test_centred_window_outputs_the_previous_frame_with_its_tag_and_camera(seque
     images, _, _ = sequence
     pipeline = _pipeline(sequence, egomotion=EgomotionConfig(iterations=1, window='centred'))
     stamps = [1_000_000_000 + i * PERIOD_NS for i in range(4)]
-    outputs = [pipeline.push(s, images[i], tag=f'frame {i}') for i, s in enumerate(stamps)]
-    tracked = [o for o in outputs if o.status == TRACKED]
-    assert outputs[0].status == SKIPPED or tracked[0].stamp_ns == stamps[0]
-    for output in tracked[1:]:
-        assert output.input_stamp_ns == output.stamp_ns + PERIOD_NS
-        assert output.tag == f'frame {stamps.index(output.stamp_ns)}'
-        assert output.camera is not None
+    pushed = [pipeline.prepare(s, images[i], tag=f'frame {i}') for i, s in enumerate(stamps)]
+    first = pipeline.track(pushed[0])
+    # The first frame has no later neighbour yet: nothing is decided but the frame itself.
+    assert first is pushed[0] and first.status == SKIPPED
+    for index in range(1, len(stamps)):
+        # Each push decides the frame before it: the same record, held in the tracker's
+        # window (the pipeline keeps no map of its own), with its tag and camera.
+        output = pipeline.track(pushed[index])
+        assert output is pushed[index - 1] and output.status == TRACKED
+        assert output.stamp_ns == stamps[index - 1] and output.tag == f'frame {index - 1}'
+        assert output.camera is not None and output.estimate.tag is None
+        assert pushed[index].status == PENDING
     last = pipeline.finish()
-    assert last is not None and last.stamp_ns == stamps[-1] and last.tag == 'frame 3'
+    assert last is pushed[-1] and last.status == TRACKED and last.tag == 'frame 3'
+    assert [stamp for stamp, _ in pipeline.path] == stamps[-3:]
+    assert pipeline.finish() is None
 
 
 def test_an_unusable_camera_info_is_refused_and_the_last_good_camera_stays(sequence,

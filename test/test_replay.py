@@ -15,7 +15,7 @@ from tcsfm_ros.core.checkpoint import build_networks, load_checkpoint, save_chec
 from tcsfm_ros.core.config import (Config, ConfigError, EgomotionConfig, ModelConfig,
                                    Parameterisation, ScaleConfig)
 from tcsfm_ros.core.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix
-from tcsfm_ros.core.session import TRACKED, TrackingSession
+from tcsfm_ros.core.session import SessionFrame, TRACKED, TrackingSession
 from tcsfm_ros.core.tracker import base_T_camera_matrix, Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, CameraInfoData, PoseSample
 from tcsfm_ros.evaluation.trajectory import read_kitti, read_tum
@@ -169,9 +169,11 @@ def test_stamp_going_back_restarts_and_keeps_the_pose_continuous(sequence):
     config = _oracle_config()
     session = TrackingSession(Tracker(config, oracle_networks(
         images, depths, poses, Parameterisation.SE3_EXP), 'cpu'))
-    steps = [session.track(_stamp(i), images[i], INTRINSICS) for i in range(6)]
+    steps = [session.track(SessionFrame(stamp_ns=_stamp(i), image=images[i],
+                                        intrinsics=INTRINSICS)) for i in range(6)]
     # The bag loops: stamps go back, the camera continues (frames 6.. of the drive).
-    steps += [session.track(_stamp(i - 6), images[i], INTRINSICS) for i in range(6, 9)]
+    steps += [session.track(SessionFrame(stamp_ns=_stamp(i - 6), image=images[i],
+                                         intrinsics=INTRINSICS)) for i in range(6, 9)]
     assert all(s.status == TRACKED for s in steps)
     assert steps[6].restarted.startswith('stamp went back') and session.restarts == 1
     assert steps[6].previous_odom_T_base is None

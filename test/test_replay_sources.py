@@ -137,10 +137,11 @@ def test_the_published_covariance_follows_each_frames_sources(inputs):
     assert len(records) == len(covariances) == FRAMES
     factors = []
     for record, covariance in zip(records, covariances):
+        sources = record.sources
         expected, _ = pose_covariance(
-            record.quality, LOST_QUALITY, record.rotation_source, record.direction_source,
-            record.step_source, record.geometry_fallback, record.geometry_inliers,
-            record.geometry_parallax_px)
+            record.quality, LOST_QUALITY, sources.rotation_source, sources.direction_source,
+            sources.step_source, sources.geometry_fallback, sources.geometry_inliers,
+            sources.geometry_parallax_px)
         np.testing.assert_allclose(covariance, expected, rtol=1e-12)
         if np.isfinite(record.quality):
             growth = 1 + (record.quality / (0.1 * LOST_QUALITY)) ** 2
@@ -149,7 +150,7 @@ def test_the_published_covariance_follows_each_frames_sources(inputs):
     # geometric rotation from more than 100 inliers below it, the fallen-back network above.
     standing = factors[DRIVE - 1:DRIVE + 1]
     geometric = [f for r, f in zip(records[1:DRIVE], factors)
-                 if r.rotation_source == 'geometry' and r.geometry_inliers > 100]
+                 if r.sources.rotation_source == 'geometry' and r.sources.geometry_inliers > 100]
     blind = factors[DRIVE + 1:]
     assert len(geometric) >= DRIVE - 3 and len(blind) == len(BLIND)
     assert max(standing) < min(geometric) and max(geometric) < 1.0 < min(blind)

@@ -8,18 +8,19 @@
   tracking starts again at this frame; a repeated stamp (the same frame sent twice) is
   rejected without a restart;
 * a guard against failures inside the tracker (an exception, GPU out of memory): the frame is
-  not published, tracking restarts, the step says why;
+  not published, tracking restarts, the frame says why;
 * an anchor, so the published pose stays continuous across a restart: poses after a restart
   are ``anchor @ tracker pose`` with the anchor the last published ``odom_T_base``;
 * a guard against non-finite output: such a frame is not published and tracking restarts;
 * the previous published pose and the time since it (for the twist).
 
-:class:`TrackingSession` holds exactly that. :class:`tcsfm_ros.pipeline.FramePipeline` owns
+:class:`TrackingSession` holds exactly that, and writes its verdict on each frame into the
+frame's own record (:class:`SessionFrame`). :class:`tcsfm_ros.pipeline.FramePipeline` owns
 one, and ``vo_node`` and :mod:`tcsfm_ros.replay` both run every frame through that pipeline, so
 they give the same trajectory on the same frames.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 from typing import Optional
 
@@ -29,9 +30,10 @@ import torch
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.tracker import Estimate, Tracker, TrackerError
 
-#: :attr:`Step.status` values.
+#: :attr:`SessionFrame.status` values.
+PENDING = 'pending'          # not decided yet: not tracked, or held back by the centred window
 TRACKED = 'tracked'
-SKIPPED = 'skipped'          # input.stride skips the frame
+SKIPPED = 'skipped'          # input.stride skips the frame (or the centred window's first)
 REJECTED = 'rejected'        # the tracker refused the input (TrackerError, repeated stamp)
 NON_FINITE = 'non_finite'    # output not finite: not published, tracking restarted
 FAILED = 'failed'            # the tracker raised (out of memory, a bug): tracking restarted
@@ -57,39 +59,64 @@ def restart_reason(last_ns: Optional[int], stamp_ns: int, max_gap_ns: Optional[i
     return ''
 
 
-@dataclass
-class Step:
-    """What one frame gave.
+@dataclass(kw_only=True)
+class SessionFrame:
+    """One frame of a stream: what :class:`TrackingSession` takes, and what it decides.
+
+    The caller makes it (``stamp_ns``, ``image``, ``intrinsics``);
+    :meth:`TrackingSession.track` fills the rest in. :class:`tcsfm_ros.pipeline.Frame`
+    extends it with the camera, the covariance, the twist and the depth to publish.
 
     Attributes:
         stamp_ns: the frame's stamp.
-        status: :data:`TRACKED`, :data:`SKIPPED`, :data:`REJECTED`, :data:`NON_FINITE` or
-            :data:`FAILED`.
-        estimate: the tracker's estimate (None unless tracked or non-finite).
-        odom_T_base: the published pose ``anchor @ estimate.odom_T_base`` (tracked only).
+        image: ``[H,W,3]`` RGB or ``[H,W]`` grey uint8, undistorted to ``intrinsics``.
+        intrinsics: of ``image`` (undistorted pinhole; None for an image no camera fits).
+        status: :data:`PENDING` until decided, then :data:`TRACKED`, :data:`SKIPPED`,
+            :data:`REJECTED`, :data:`NON_FINITE` or :data:`FAILED`.
+        reason: why it is not tracked ('' when tracked).
+        restarted: why tracking restarted before this frame ('stamp went back ...'), or ''.
+        out_of_memory: the tracker ran out of (GPU) memory on this frame (status FAILED).
+        estimate: the tracker's estimate (tracked and non-finite only; its ``tag`` is
+            None: the frame holds the estimate, not the other way round).
+        odom_T_base: ``[4,4]`` float64 published pose ``anchor @ estimate.odom_T_base`` (m,
+            the base in ``odom``; tracked only).
         previous_odom_T_base: the pose published before it since the last restart (None for
             the first frame after a (re)start).
         dt_s: seconds since that previous pose (0 without one).
-        reason: why the frame was not tracked ('' when tracked).
-        restarted: the reason tracking restarted before this frame ('stamp went back ...'),
-            or ''.
-        out_of_memory: the tracker ran out of (GPU) memory on this frame (status FAILED).
 
     """
 
     stamp_ns: int
-    status: str
-    estimate: Optional[Estimate] = None
-    odom_T_base: Optional[np.ndarray] = None
-    previous_odom_T_base: Optional[np.ndarray] = None
-    dt_s: float = 0.0
+    image: np.ndarray = field(repr=False)
+    intrinsics: Optional[Intrinsics] = None
+    status: str = PENDING
     reason: str = ''
     restarted: str = ''
     out_of_memory: bool = False
+    estimate: Optional[Estimate] = field(default=None, repr=False)
+    odom_T_base: Optional[np.ndarray] = None
+    previous_odom_T_base: Optional[np.ndarray] = field(default=None, repr=False)
+    dt_s: float = 0.0
+
+    @property
+    def tracked(self) -> bool:
+        """Return whether this frame has a pose to publish."""
+        return self.status == TRACKED
+
+    def decide(self, status: str, reason: str = '', restarted: str = '',
+               out_of_memory: bool = False) -> 'SessionFrame':
+        """Set the session's verdict on this frame; return the frame."""
+        self.status, self.reason = status, reason
+        self.restarted, self.out_of_memory = restarted, out_of_memory
+        return self
 
 
 class TrackingSession:
-    """Run frames through a :class:`Tracker` with restart, anchoring and a non-finite guard."""
+    """Run frames through a :class:`Tracker` with restart, anchoring and a non-finite guard.
+
+    The frames a centred window holds back wait in the tracker's window (the frame rides
+    along as the tracker's tag), nowhere else.
+    """
 
     def __init__(self, tracker: Tracker):
         """Start a session on ``tracker`` (the odometry frame is the base at the first frame)."""
@@ -104,7 +131,10 @@ class TrackingSession:
         self.max_gap_ns = int(gap_s * 1e9) if gap_s > 0 else None
 
     def restart(self):
-        """Restart the tracker; the next pose continues from the last published one."""
+        """Restart the tracker; the next pose continues from the last published one.
+
+        A frame the centred window held back is forgotten (it stays :data:`PENDING`).
+        """
         self.anchor = self.last_odom_T_base.copy()
         self.tracker.reset()
         self.last_stamp_ns = None
@@ -116,59 +146,63 @@ class TrackingSession:
         return restart_reason(self.last_input_ns, stamp_ns, self.max_gap_ns,
                               self.last_intrinsics, intrinsics)
 
-    def track(self, stamp_ns: int, image: np.ndarray, intrinsics: Intrinsics) -> Step:
+    def track(self, frame: SessionFrame) -> SessionFrame:
         """Process one frame (see the module docstring); never raises on a bad frame.
 
-        The step describes the estimate the tracker returned; with a centred window that is
-        the previous frame's (``Step.stamp_ns`` is then that frame's stamp).
+        Returns the frame the tracker's estimate describes, decided: ``frame`` itself, or with
+        a centred window the previous frame (``frame`` then stays :data:`PENDING`, held back
+        until the next call or :meth:`finish`). A frame with no estimate now (skipped,
+        rejected, failed) is ``frame``.
         """
+        stamp_ns = frame.stamp_ns
         if self.last_input_ns is not None and stamp_ns == self.last_input_ns:
-            return Step(stamp_ns, REJECTED, reason=f'repeated stamp {stamp_ns} ns (the same '
-                        'frame twice?): dropped, tracking continues')
-        restarted = self._restart_reason(stamp_ns, intrinsics)
+            return frame.decide(REJECTED, f'repeated stamp {stamp_ns} ns (the same frame '
+                                'twice?): dropped, tracking continues')
+        restarted = self._restart_reason(stamp_ns, frame.intrinsics)
         if restarted:
             self.restart()
         try:
-            estimate = self.tracker.track(stamp_ns, image, intrinsics)
+            estimate = self.tracker.track(stamp_ns, frame.image, frame.intrinsics, tag=frame)
         except TrackerError as error:
-            return Step(stamp_ns, REJECTED, reason=str(error), restarted=restarted)
+            return frame.decide(REJECTED, str(error), restarted)
         except Exception as error:  # noqa: B902 - a failing frame must not end the stream
             out_of_memory = isinstance(error, torch.cuda.OutOfMemoryError)
             if out_of_memory and torch.cuda.is_available():
                 torch.cuda.empty_cache()
             self.restart()
             what = 'out of GPU memory' if out_of_memory else f'{type(error).__name__}'
-            return Step(stamp_ns, FAILED, reason=f'tracker failed ({what}: {error}): frame '
-                        'skipped, tracking restarted', restarted=restarted,
-                        out_of_memory=out_of_memory)
+            return frame.decide(FAILED, f'tracker failed ({what}: {error}): frame skipped, '
+                                'tracking restarted', restarted, out_of_memory)
         self.last_input_ns = stamp_ns
-        self.last_intrinsics = intrinsics
+        self.last_intrinsics = frame.intrinsics
         if estimate is None:
-            return Step(stamp_ns, SKIPPED, reason='no estimate for this frame now '
-                        '(input.stride skips it, or the centred window holds it back)',
-                        restarted=restarted)
+            return frame.decide(SKIPPED, 'no estimate for this frame now (input.stride skips '
+                                'it, or the centred window holds it back)', restarted)
         return self._publishable(estimate, restarted)
 
-    def finish(self) -> Optional[Step]:
-        """Return the step of an estimate the tracker still holds back (centred window)."""
+    def finish(self) -> Optional[SessionFrame]:
+        """Return the frame the tracker still holds back (centred window), decided, or None."""
         finish = getattr(self.tracker, 'finish', None)
         estimate = finish() if finish is not None else None
         return None if estimate is None else self._publishable(estimate, '')
 
-    def _publishable(self, estimate: Estimate, restarted: str) -> Step:
-        stamp_ns = estimate.stamp_ns
+    def _publishable(self, estimate: Estimate, restarted: str) -> SessionFrame:
+        # The frame holds its estimate; the estimate lets go of the frame, so no reference
+        # cycle keeps a frame's image and depth alive until the cyclic GC runs.
+        frame, estimate.tag = estimate.tag, None
+        frame.estimate = estimate
         if not (np.isfinite(estimate.odom_T_base).all() and np.isfinite(estimate.depth).any()):
             self.restart()
-            return Step(stamp_ns, NON_FINITE, estimate,
-                        reason='non-finite output: not published, tracker reset',
-                        restarted=restarted)
-        previous = self.last_odom_T_base if self.last_stamp_ns is not None else None
-        dt_s = (stamp_ns - self.last_stamp_ns) * 1e-9 if self.last_stamp_ns else 0.0
-        odom_T_base = self.anchor @ estimate.odom_T_base
-        self.last_odom_T_base = odom_T_base
+            return frame.decide(NON_FINITE, 'non-finite output: not published, tracker reset',
+                                restarted)
+        stamp_ns = frame.stamp_ns
+        frame.previous_odom_T_base = self.last_odom_T_base if self.last_stamp_ns is not None \
+            else None
+        frame.dt_s = (stamp_ns - self.last_stamp_ns) * 1e-9 if self.last_stamp_ns else 0.0
+        frame.odom_T_base = self.anchor @ estimate.odom_T_base
+        self.last_odom_T_base = frame.odom_T_base
         self.last_stamp_ns = stamp_ns
-        return Step(stamp_ns, TRACKED, estimate, odom_T_base, previous, dt_s,
-                    restarted=restarted)
+        return frame.decide(TRACKED, restarted=restarted)
 
 
 # Covariance of a well-tracked frame (m^2 and rad^2 per frame) and its growth with the residual.

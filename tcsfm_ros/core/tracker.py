@@ -112,6 +112,8 @@ class Estimate(MotionSources):
             large sideways or backward component of the estimate).
         motion_contradictions: such frames since the tracker (re)started.
         motion_reverse: ``nonholonomic`` is moving backwards (``motion.allow_reverse``).
+        tag: what the caller passed to :meth:`Tracker.track` with this frame (None if
+            nothing): with a centred window the estimate of a frame comes one call later.
 
     And where the motion came from, the fields of
     :class:`~tcsfm_ros.core.hybrid.MotionSources` (``rotation_source``, ``direction_source``,
@@ -141,10 +143,13 @@ class Estimate(MotionSources):
     motion_contradiction: bool = False
     motion_contradictions: int = 0
     motion_reverse: bool = False
+    tag: Any = None
 
 
 @dataclass
-class _Frame:
+class _NetworkView:
+    """A frame as the networks see it, in the tracker's window (kept until the next frame)."""
+
     image: torch.Tensor            # [1,3,h,w] in [0,1]
     sigma: torch.Tensor            # [1,1,h,w] sigmoid disparity (refined once estimated)
     depth: Optional[torch.Tensor]  # [1,1,h,w] network units, set once estimated
@@ -155,6 +160,7 @@ class _Frame:
     timings: Dict[str, float]
     image_input: Optional[np.ndarray] = None  # [H,W(,3)] uint8 (geometry, road step)
     k_input: Optional[np.ndarray] = None      # [3,3] float64 intrinsics of image_input
+    tag: Any = None                           # the caller's, returned as Estimate.tag
 
 
 class Tracker:
@@ -218,8 +224,8 @@ class Tracker:
 
     def reset(self):
         """Forget the frame buffer, the scale history and the trajectory."""
-        self._previous: Optional[_Frame] = None
-        self._pending: Optional[_Frame] = None
+        self._previous: Optional[_NetworkView] = None
+        self._pending: Optional[_NetworkView] = None
         self._odom_T_camera = self.base_T_camera.copy()
         self._scales = deque(maxlen=self.config.scale.filter_window)
         self._frames_seen = 0
@@ -283,8 +289,8 @@ class Tracker:
         return torch.no_grad() if self._fine_tuner is not None else torch.inference_mode()
 
     # -- the public step ----------------------------------------------------------------
-    def track(self, stamp_ns: int, image: np.ndarray,
-              intrinsics: Intrinsics) -> Optional[Estimate]:
+    def track(self, stamp_ns: int, image: np.ndarray, intrinsics: Intrinsics,
+              tag: Any = None) -> Optional[Estimate]:
         """Process one frame and return the :class:`Estimate` that is ready, if any.
 
         Causal window (default): the estimate of this frame. Centred window
@@ -297,12 +303,15 @@ class Tracker:
             stamp_ns: capture time (ns); must increase.
             image: ``[H,W,3]`` uint8 RGB, or ``[H,W]`` mono8 (replicated to three channels).
             intrinsics: of ``image`` (undistorted pinhole).
+            tag: anything the caller wants back with this frame's estimate
+                (:attr:`Estimate.tag`): the tracker's window is the one place a frame waits,
+                so a caller needs no map of its own to know which frame an estimate is.
 
         """
         with self._grad_mode():
-            return self._track(stamp_ns, image, intrinsics)
+            return self._track(stamp_ns, image, intrinsics, tag)
 
-    def _track(self, stamp_ns, image, intrinsics):
+    def _track(self, stamp_ns, image, intrinsics, tag):
         latest = self._pending or self._previous
         if latest is not None and stamp_ns <= latest.stamp_ns:
             raise TrackerError(f'stamp {stamp_ns} ns does not increase (previous '
@@ -310,7 +319,7 @@ class Tracker:
         self._frames_seen += 1
         if (self._frames_seen - 1) % self.config.input.stride:
             return None
-        frame = self._ingest(stamp_ns, image, intrinsics)
+        frame = self._ingest(stamp_ns, image, intrinsics, tag)
         if not self._centred:
             return self._estimate(frame, [])
         pending, self._pending = self._pending, frame
@@ -322,7 +331,7 @@ class Tracker:
         with self._grad_mode():
             return None if pending is None else self._estimate(pending, [])
 
-    def _ingest(self, stamp_ns, image, intrinsics) -> '_Frame':
+    def _ingest(self, stamp_ns, image, intrinsics, tag) -> '_NetworkView':
         timings = {}
         start = time.perf_counter()
         tensor, net_intrinsics, was_mono = self._preprocess(image, intrinsics)
@@ -334,13 +343,14 @@ class Tracker:
         if self.config.input.flip_post_process:
             sigma = flip_post_process(sigma, self._depth_forward(torch.flip(tensor, [-1])))
         timings['depth'] = 1e3 * (time.perf_counter() - start)
-        frame = _Frame(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings)
+        frame = _NetworkView(tensor, sigma, None, k, stamp_ns, net_intrinsics, was_mono, timings,
+                             tag=tag)
         if self._hybrid is not None and self._hybrid.needs_images:
             frame.image_input = image
             frame.k_input = intrinsics.matrix(torch.float64).numpy()
         return frame
 
-    def _estimate(self, frame: '_Frame', later_sources) -> Estimate:
+    def _estimate(self, frame: '_NetworkView', later_sources) -> Estimate:
         """Finish ``frame``: PFT on its window, scale, egomotion from the previous frame."""
         model, timings, previous = self.config.model, frame.timings, self._previous
         sigma = frame.sigma
@@ -391,11 +401,13 @@ class Tracker:
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
             depth=depth_m, intrinsics=frame.intrinsics,
             scale=scale, scale_source=scale_source, quality=quality,
-            was_mono=frame.was_mono, timings_ms=timings, **refined, **motion, **hybrid)
+            was_mono=frame.was_mono, timings_ms=timings, tag=frame.tag, **refined, **motion,
+            **hybrid)
         self._processed += 1
         return estimate
 
-    def _motion(self, frame: '_Frame', previous: '_Frame', depth: torch.Tensor, timings):
+    def _motion(self, frame: '_NetworkView', previous: '_NetworkView', depth: torch.Tensor,
+                timings):
         """Estimate ``camera_T_previous`` ``[4,4]`` (network units) from ``previous`` to ``frame``.
 
         The T-pass egomotion in both directions, the optional photometric refinement of each

@@ -12,7 +12,8 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from tcsfm_ros.core.config import Config
-from tcsfm_ros.core.sources import SOURCE_FIELDS, sources_summary
+from tcsfm_ros.core.hybrid import MotionSources
+from tcsfm_ros.core.sources import frame_sources, SOURCE_FIELDS, sources_summary
 from tcsfm_ros.evaluation import kitti_odometry
 from tcsfm_ros.evaluation.jsonsafe import json_safe
 from tcsfm_ros.evaluation.trajectory import write_kitti, write_tum
@@ -24,10 +25,24 @@ from tcsfm_ros.replay.settings import OUTPUT_FILES  # noqa: F401 - one name for 
 
 @dataclass
 class FrameRecord:
-    """One image message: tracked (with its pose) or a gap (with the reason).
+    """One image message of a replay's (or the demo's) outputs: tracked, or a gap and why.
 
-    The source fields are the Estimate's (:mod:`tcsfm_ros.core.sources`); '' where unknown
-    (a gap, or ``tcsfm demo``, which sees only what the node published).
+    Attributes:
+        index: the message's index on the image topic.
+        stamp_ns: its stamp.
+        status: ``pending`` while the pipeline may still decide it (the centred window holds
+            it back), then ``tracked`` or ``gap``.
+        reason: why it is a gap ('' when tracked).
+        odom_T_base: ``[4,4]`` float64 pose of the base in ``odom`` (m), tracked only.
+        timings_ms: the tracker's per-stage wall times (ms).
+        scale: metres per network depth unit; ``scale_source`` where it came from ('' when
+            unknown).
+        quality: the photometric residual (NaN when unknown).
+        sources: where the motion came from (the Estimate's own
+            :class:`~tcsfm_ros.core.hybrid.MotionSources`, counted by
+            :mod:`tcsfm_ros.core.sources`); None for a gap, or for ``tcsfm demo``, which
+            sees only what the node published.
+
     """
 
     index: int
@@ -39,13 +54,7 @@ class FrameRecord:
     scale: float = float('nan')
     scale_source: str = ''
     quality: float = float('nan')
-    rotation_source: str = ''
-    direction_source: str = ''
-    step_source: str = ''
-    geometry_fallback: str = ''
-    geometry_tracks: int = 0
-    geometry_inliers: int = 0
-    geometry_parallax_px: float = float('nan')
+    sources: Optional[MotionSources] = None
 
 
 @dataclass
@@ -129,9 +138,9 @@ def _write_trajectories(out: Path, records: List[FrameRecord], poses: np.ndarray
             position, inliers = '', ''
             if record.status == 'tracked':
                 position, row = str(row), row + 1
-                inliers = str(record.geometry_inliers)
+                inliers = str(record.sources.geometry_inliers if record.sources else 0)
             reason = record.reason.replace('"', "'")
-            sources = ','.join(getattr(record, name) for name in SOURCE_FIELDS)
+            sources = ','.join(frame_sources(record.sources).values())  # '' where unknown
             handle.write(f'{record.index},{record.stamp_ns},{record.status},{position},'
                          f'"{reason}",{sources},{inliers}\n')
     return [out / n for n in ('odom_T_base.kitti.txt', 'odom_T_base.tum.txt',
@@ -161,7 +170,7 @@ def _base_metrics(out: Path, records: List[FrameRecord], info: RunInfo) -> Dict[
                           for s in sorted({r.scale_source for r in tracked})},
         # rotation_sources, direction_sources, step_sources, geometry_fallbacks (counts of
         # the tracked frames), geometry_inliers_median and geometry_frames.
-        **sources_summary(tracked),
+        **sources_summary(r.sources for r in tracked if r.sources is not None),
         'config': config.to_dict(),
         'output_bag': {'path': str(out / 'bag'), 'topics': dict(info.bag_topics)},
     }

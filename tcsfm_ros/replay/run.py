@@ -5,12 +5,14 @@ import itertools
 from pathlib import Path
 import shutil
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from tcsfm_ros.core.sources import SOURCE_FIELDS
+import numpy as np
+
+from tcsfm_ros.core.hybrid import MotionSources
 from tcsfm_ros.core.tracker import Tracker
 from tcsfm_ros.data.bags import BagReader, BagWriter, FrameError
-from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
+from tcsfm_ros.pipeline import FAILED, Frame, FramePipeline, NON_FINITE, REJECTED, SKIPPED
 from tcsfm_ros.replay.ground_truth import automatic_topic, ground_truth
 from tcsfm_ros.replay.previews import DepthPreviews
 from tcsfm_ros.replay.results import FrameRecord, ReplayResult, RunInfo, write_results
@@ -33,18 +35,20 @@ class ReplayWriter:
         """Return the number of depth PNGs written."""
         return self.depth_previews.previews
 
-    def write(self, output: Output, frame_id: str) -> None:
-        """Write what the node publishes for a tracked ``output`` (stamped as the input)."""
-        stamp, pose, estimate = output.stamp_ns, output.odom_T_base, output.estimate
+    def write(self, frame: Frame, frame_id: str, path: Sequence[Tuple[int, np.ndarray]]) -> None:
+        """Write what the node publishes for a tracked ``frame`` (stamped as the input).
+
+        ``path``: the pipeline's ``(stamp_ns, odom_T_base)`` path up to and with this frame.
+        """
+        stamp, pose, estimate = frame.stamp_ns, frame.odom_T_base, frame.estimate
         self.bag.write_odometry(TOPICS['odom'], stamp, ODOM_FRAME, BASE_FRAME, pose,
-                                output.covariance, output.linear, output.angular)
+                                frame.covariance, frame.linear, frame.angular)
         self.bag.write_transform(TOPICS['tf'], stamp, ODOM_FRAME, BASE_FRAME, pose)
-        self.bag.write_path(TOPICS['path'], stamp, ODOM_FRAME, list(output.path))
-        self.bag.write_image(TOPICS['depth'], stamp, frame_id, output.depth)
+        self.bag.write_path(TOPICS['path'], stamp, ODOM_FRAME, list(path))
+        self.bag.write_image(TOPICS['depth'], stamp, frame_id, frame.depth)
         self.bag.write_camera_info(TOPICS['depth_info'], stamp, frame_id,
-                                   output.depth_intrinsics)
-        image = output.frame.image if output.frame is not None else None
-        self.depth_previews.add(estimate.index, stamp, estimate.depth, image)
+                                   frame.depth_intrinsics)
+        self.depth_previews.add(estimate.index, stamp, estimate.depth, frame.image)
         self.tracked += 1
 
     def close(self) -> None:
@@ -76,13 +80,13 @@ class _Feed:
             record.status, record.reason = 'gap', gap
             return None
         try:
-            output = self.pipeline.push(record.stamp_ns, item.image, item.encoding,
-                                        tag=(record, item.frame_id))
+            decided = self.pipeline.push(record.stamp_ns, item.image, item.encoding,
+                                         tag=(record, item.frame_id))
         except Exception as error:  # noqa: B902 - as the node: a bad frame is a gap
             record.status = 'gap'
             record.reason = f'frame at {record.stamp_ns} ns failed: {error}'
             return None
-        if self._pushed(record, output):
+        if self._pushed(record, decided):
             self.wall_ms.append(1e3 * (time.perf_counter() - tick))
         return None
 
@@ -111,44 +115,44 @@ class _Feed:
             return 'no camera_info at or before this frame'
         return ''
 
-    def _pushed(self, record: FrameRecord, output: Output) -> bool:
-        """Account for ``output``; return whether the frame reached the tracker."""
-        if output.status == REJECTED and output.reason.startswith('image rejected: '):
-            record.status, record.reason = 'gap', output.reason
+    def _pushed(self, record: FrameRecord, decided: Frame) -> bool:
+        """Account for the frame the push decided; return whether it reached the tracker.
+
+        ``decided`` is the pushed frame (``record``'s), or with a centred window the previous
+        one, tracked (``record`` then stays pending).
+        """
+        if decided.status == REJECTED and decided.reason.startswith('image rejected: '):
+            record.status, record.reason = 'gap', decided.reason
             return False
-        if output.restarted:
+        if decided.restarted:
             self.restarts.append({'index': record.index, 'stamp_ns': record.stamp_ns,
-                                  'reason': output.restarted})
-        if output.status == REJECTED:
-            record.status, record.reason = 'gap', output.reason
-        elif output.status == FAILED:
-            record.status, record.reason = 'gap', f'frame failed: {output.reason}'
-        elif output.status == SKIPPED:
-            record.reason = output.reason
+                                  'reason': decided.restarted})
+        if decided.status == REJECTED:
+            record.status, record.reason = 'gap', decided.reason
+        elif decided.status == FAILED:
+            record.status, record.reason = 'gap', f'frame failed: {decided.reason}'
+        elif decided.status == SKIPPED:
+            record.reason = decided.reason
         else:
-            self.finished(output)
+            self.finished(decided)
         return True
 
-    def finished(self, output: Output) -> None:
-        """Record a tracked or non-finite output on the record of the frame it describes."""
-        if output.tag is None:
-            return
-        record, frame_id = output.tag
-        if output.status == NON_FINITE:
-            record.status, record.reason = 'gap', output.reason
+    def finished(self, frame: Frame) -> None:
+        """Record a tracked or non-finite frame on its own record and write what it published."""
+        record, frame_id = frame.tag
+        if frame.status == NON_FINITE:
+            record.status, record.reason = 'gap', frame.reason
             self.restarts.append({'index': record.index, 'stamp_ns': record.stamp_ns,
                                   'reason': 'non-finite output'})
             return
-        estimate = output.estimate
+        estimate = frame.estimate
         record.status, record.reason = 'tracked', ''
-        record.odom_T_base = output.odom_T_base
+        record.odom_T_base = frame.odom_T_base
         record.timings_ms = dict(estimate.timings_ms)
         record.scale, record.scale_source = estimate.scale, estimate.scale_source
         record.quality = estimate.quality
-        for name in SOURCE_FIELDS + ('geometry_tracks', 'geometry_inliers',
-                                     'geometry_parallax_px'):
-            setattr(record, name, getattr(estimate, name))
-        self.writer.write(output, frame_id)
+        record.sources = MotionSources(**estimate.source_fields())
+        self.writer.write(frame, frame_id, self.pipeline.path)
 
     def close(self) -> None:
         """Mark frames that never got an estimate (lost in a restart) as gaps."""

@@ -191,17 +191,17 @@ def _run_mode(spec, model, mode: str):
     tracked = {}
     track = vo.tracker.track
 
-    def timed_track(stamp_ns, image, intrinsics):
+    def timed_track(stamp_ns, image, intrinsics, tag=None):
         start = time.perf_counter()
         try:
-            return track(stamp_ns, image, intrinsics)
+            return track(stamp_ns, image, intrinsics, tag)
         finally:
             tracked[stamp_ns] = 1e3 * (time.perf_counter() - start)
     vo.tracker.track = timed_track  # instrumentation only: times the node's own tracker
     spinner = Spinner(context, [vo], executor=vo.executor_kind).start()  # as vo_node's main
     try:
         recorded = _run_harness(spec, namespace)
-        counters = vo._counters
+        counters = vo.counters.snapshot()
         node_counts = {'received': counters.received, 'processed': counters.processed,
                        'dropped': counters.dropped, 'rejected': counters.rejected,
                        'failed': counters.failed, 'tracked': len(tracked)}

@@ -119,9 +119,10 @@ def run_until_signal(name: str, make_node: Callable[[], Any],
 
     Both signals only set a flag (rclpy's own handler would chain to SIGTERM's default action
     and kill the process); the spin loop sees it within 0.1 s. The node's ``stop()`` (if it
-    has one) lets its worker finish the frame in hand or, after :data:`ABANDON_AFTER_S`,
-    abandons it; the node is destroyed and the process exits with 0. An abandoned frame leaves
-    the worker inside torch: the process then ends with ``os._exit`` (output flushed), because
+    has one) lets its worker track the queued frames and publish the last one (``vo_node``:
+    :meth:`FrameWorker.stop`) or, after :data:`ABANDON_AFTER_S`, abandons what it still
+    holds; the node is destroyed and the process exits with 0. An abandoned frame leaves the
+    worker inside torch: the process then ends with ``os._exit`` (output flushed), because
     finalising the interpreter under it aborts (SIGABRT). Invalid ROS arguments or one of
     ``startup_errors`` from ``make_node`` print ``<name>: cannot start: ...`` and return 1.
     """
@@ -180,21 +181,34 @@ class FrameWorker:
 
     Args:
         process: called with each item, in the worker thread.
-        on_error: called with ``(item, exception)`` when ``process`` raises; the worker goes
-            on with the next item.
+        on_error: called with ``(item, exception)`` when ``process`` (or ``on_stop``: item
+            None) raises; the worker goes on with the next item.
         on_reset: called in the worker thread, between items, after :meth:`request_reset`.
         maxlen: queue bound (None: unbounded); a full queue drops its oldest item.
+        on_stop: called in the worker thread once :meth:`stop` was asked and the queue is
+            empty, before the thread exits (``vo_node``: the frame a centred window still
+            holds back).
+
+    Attributes:
+        queue: the items waiting, oldest first.
+        thread: the worker thread.
+        busy_since: monotonic time the item in hand started (None when idle).
+        stopping: :meth:`stop` was called: the worker finishes the queue, then exits.
+        abandoned: the worker outlived :meth:`stop`'s wait: it takes no further item and
+            its owner publishes nothing more (the publishers may be gone).
 
     """
 
     def __init__(self, process: Callable[[Any], None], on_error: Callable[[Any, Exception], None],
                  on_reset: Callable[[], None], maxlen: Optional[int] = None,
-                 name: str = 'vo_worker'):
+                 name: str = 'vo_worker', on_stop: Optional[Callable[[], None]] = None):
         """Create the queue and the thread (not started)."""
         self.queue = deque(maxlen=maxlen)
-        self.busy_since: Optional[float] = None  # monotonic time the item in hand started
+        self.busy_since: Optional[float] = None
         self.stopping = False
+        self.abandoned = False
         self._process, self._on_error, self._on_reset = process, on_error, on_reset
+        self._on_stop = on_stop
         self._condition = threading.Condition()
         self._reset_requested = False
         self.thread = threading.Thread(target=self._work, name=name, daemon=True)
@@ -223,27 +237,34 @@ class FrameWorker:
             with self._condition:
                 while not self.queue and not self.stopping and not self._reset_requested:
                     self._condition.wait(0.5)
-                if self.stopping:
+                if self.abandoned:
                     return
                 if self._reset_requested:
                     self._reset_requested = False
                     self._on_reset()
                 if not self.queue:
+                    if self.stopping:
+                        break
                     continue
                 item = self.queue.popleft()
-            self.busy_since = time.monotonic()
-            try:
-                self._process(item)
-            except Exception as error:  # noqa: B902 - a bad frame must not kill the node
-                self._on_error(item, error)
-            finally:
-                self.busy_since = None
+            self._run(self._process, item)
+        if self._on_stop is not None:
+            self._run(lambda _: self._on_stop(), None)
+
+    def _run(self, call: Callable[[Any], None], item) -> None:
+        self.busy_since = time.monotonic()
+        try:
+            call(item)
+        except Exception as error:  # noqa: B902 - a bad frame must not kill the node
+            self._on_error(item, error)
+        finally:
+            self.busy_since = None
 
     def stop(self, timeout_s: float = 5.0) -> bool:
-        """Stop the worker: it finishes the item in hand, then exits.
+        """Stop the worker: it tracks what is queued, calls ``on_stop``, then exits.
 
         Waits up to ``timeout_s`` the first time (later calls do not wait again); returns
-        whether the thread has exited (False: an item is still in hand and will be abandoned).
+        whether the thread has exited. False: it is still busy and is :attr:`abandoned`.
         """
         with self._condition:
             already = self.stopping
@@ -251,4 +272,6 @@ class FrameWorker:
             self._condition.notify_all()
         if not already and self.thread.is_alive():
             self.thread.join(timeout_s)
+        if self.thread.is_alive():
+            self.abandoned = True
         return not self.thread.is_alive()

@@ -6,8 +6,10 @@ thread tracks the queued frames and publishes, stamped with the input image's st
 (nav_msgs/Odometry, ``odom`` -> ``base_link``), ``depth/image`` (32FC1 m, REP-118) and
 ``depth/camera_info`` (of the camera the frame was captured with), ``path``, optionally
 ``depth/points``, TF when tf2_ros is importable, and ``/diagnostics``. Service ``~/reset``
-restarts tracking without a jump in the published pose. Parameter overrides the node does not
-declare are ignored with one WARN each naming the nearest declared name.
+restarts tracking without a jump in the published pose. Overrides of undeclared parameters
+are ignored with one WARN each naming the nearest declared name. On :meth:`VoNode.stop` it
+tracks what is queued, then publishes the frame a centred window holds back
+(``pipeline.finish()``): ``tcsfm replay``'s entry points in ``tcsfm replay``'s order.
 """
 
 from collections import deque
@@ -15,15 +17,12 @@ import sys
 import time
 from typing import Optional
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Odometry, Path
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
-from std_msgs.msg import Header
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from tcsfm_ros.camera.images import COMPRESSED_MSGTYPE, IMAGE_MSGTYPE
@@ -34,24 +33,18 @@ from tcsfm_ros.core.device import select_device
 from tcsfm_ros.core.platforms import apply_platform
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker, TrackerError
-from tcsfm_ros.pipeline import FAILED, FramePipeline, NON_FINITE, Output, REJECTED, SKIPPED
+from tcsfm_ros.pipeline import FAILED, Frame, FramePipeline, NON_FINITE, REJECTED, TRACKED
 from tcsfm_ros.ros import conversions
-from tcsfm_ros.ros.diagnostics import (Counters, diagnostic_level, diagnostic_values,
-                                       PROBLEM_LOG_PERIOD_S, ProblemLog, SourceTally)
+from tcsfm_ros.ros.diagnostics import Counters, ProblemLog, ReportPeriod, SourceTally
 from tcsfm_ros.ros.params import (build_config, build_node_parameters, default_parameters,
                                   NODE_PARAMETER_NAMES, undeclared_warnings)
+from tcsfm_ros.ros.publishing import FramePublishers, RELIABLE_ALL
 from tcsfm_ros.ros.spinning import FrameWorker, resolve_executor, run_until_signal
 from tcsfm_ros.ros.startup import StartupLog
-
-try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
-    from tf2_ros import TransformBroadcaster
-except ImportError:  # pragma: no cover - depends on the installation
-    TransformBroadcaster = None
 
 #: Images an ``all``-mode node holds while no CameraInfo has arrived (``latest``: queue.size).
 WAITING_FOR_CAMERA_INFO = 100
 CAMERA_INFO_MSGTYPE = 'sensor_msgs/msg/CameraInfo'
-RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class StartupError(RuntimeError):
@@ -59,7 +52,12 @@ class StartupError(RuntimeError):
 
 
 class VoNode(Node):
-    """Monocular visual odometry node (see the module docstring for its interface)."""
+    """Monocular visual odometry node (see the module docstring for its interface).
+
+    Attributes: ``pipeline`` (:class:`~tcsfm_ros.pipeline.FramePipeline`: its ``session``,
+    its ``path``), ``worker`` (:class:`~tcsfm_ros.ros.spinning.FrameWorker`: its ``queue``,
+    ``thread``), ``counters`` (:class:`~tcsfm_ros.ros.diagnostics.Counters`, thread-safe).
+    """
 
     def __init__(self, networks=None, model_config: Optional[Config] = None, **node_kwargs):
         """Declare parameters, load the model, start the worker.
@@ -99,19 +97,19 @@ class VoNode(Node):
                                                self.device)
         except (BackendError, TrackerError) as error:
             raise StartupError(str(error)) from None
-        self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
-                                      self.params.path_max_length, self.params.lost_quality)
         self._create_interfaces()
-        self._path = deque(maxlen=self.params.path_max_length)  # PoseStamped of output.path
+        self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
+                                      self.params.path_max_length, self.params.lost_quality,
+                                      self._publishers.path_entry)
         self._state = 'waiting for camera_info'
-        self._counters = Counters()
+        self.counters = Counters()
         self._problems = ProblemLog()
         self._last_restart = ''
         self._sources = SourceTally()  # the last frame's scale and sources, and the counts
-        self._frames = FrameWorker(self._process, self._on_failure, self._restart,
-                                   self.params.queue_size
-                                   if self.params.queue_mode == 'latest' else None).start()
-        self._diag_window = (time.monotonic(), 0, 0, 0, 0, 0)
+        self.worker = FrameWorker(self._process, self._on_failure, self._restart,
+                                  self.params.queue_size if self.params.queue_mode == 'latest'
+                                  else None, on_stop=self._finish).start()
+        self._period = ReportPeriod()  # /diagnostics: problems since the last report
         self.create_timer(self.params.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f'inference: {describe_forwards(self.tracker.forwards)}; '
                                f'torch pools {self._threads["intra_op"]} intra-op, '
@@ -122,11 +120,6 @@ class VoNode(Node):
                                f'({self.config.egomotion.iterations} egomotion passes, '
                                f'pft {self.config.pft.mode.value}, scale '
                                f'{self.config.scale.mode.value}, queue {self.params.queue_mode})')
-
-    # What tests and the benchmark read: the session's restarts, the queue, the thread.
-    _session = property(lambda self: self.pipeline.session)
-    _queue = property(lambda self: self._frames.queue)
-    _worker = property(lambda self: self._frames.thread)
 
     # -- start-up -----------------------------------------------------------------------
     def _declare(self, defaults):
@@ -147,8 +140,7 @@ class VoNode(Node):
 
     def _create_interfaces(self):
         qos = RELIABLE_ALL if self.params.queue_mode == 'all' else qos_profile_sensor_data
-        # Images received before any CameraInfo (callbacks share the node's mutually
-        # exclusive default group, so this needs no lock).
+        # Images received before any CameraInfo (the callbacks' one exclusive group: no lock).
         self._waiting = deque(maxlen=WAITING_FOR_CAMERA_INFO if self.params.queue_mode == 'all'
                               else self.params.queue_size)
         # Raw subscriptions: the callbacks parse the CDR themselves (conversions.from_cdr),
@@ -164,17 +156,8 @@ class VoNode(Node):
         for msgtype, msg_class in ((CAMERA_INFO_MSGTYPE, CameraInfo),
                                    (self._msgtype, self._msg_class)):  # build the parsers now
             conversions.from_cdr(serialize_message(msg_class()), msgtype, msg_class)
-        self._odom_msg = Odometry()  # filled and published by the worker for every frame
-        out_qos = QoSProfile(depth=10) if self.params.queue_mode == 'latest' else RELIABLE_ALL
-        self._odom_pub = self.create_publisher(Odometry, 'odom', out_qos)
-        self._depth_pub = self.create_publisher(Image, 'depth/image', out_qos)
-        self._depth_info_pub = self.create_publisher(CameraInfo, 'depth/camera_info', out_qos)
-        self._path_pub = self.create_publisher(Path, 'path', out_qos)
-        self._points_pub = self.create_publisher(PointCloud2, 'depth/points', out_qos) \
-            if self.params.publish_points else None
+        self._publishers = FramePublishers(self, self.params)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._tf = TransformBroadcaster(self) \
-            if TransformBroadcaster is not None and self.params.publish_tf else None
         self.create_service(Trigger, '~/reset', self._on_reset)
 
     # -- callbacks: convert and enqueue ---------------------------------------------------
@@ -185,7 +168,7 @@ class VoNode(Node):
                                             msg.width, msg.height, msg.r):
                 return  # unchanged: the cached model (and its maps) stays
         except ValueError as error:
-            self._counters.rejected += 1
+            self.counters.add('rejected')
             self._report(f'camera_info rejected: {error}')
             return
         while self._waiting:  # images that arrived before the first CameraInfo, in order
@@ -193,11 +176,11 @@ class VoNode(Node):
 
     def _on_image(self, serialized: bytes):
         received = time.monotonic()
-        self._counters.received += 1
+        self.counters.add('received')
         try:
             msg = conversions.from_cdr(serialized, self._msgtype, self._msg_class)
         except ValueError as error:
-            self._counters.rejected += 1
+            self.counters.add('rejected')
             self._report(f'image rejected: {error}')
             return
         self._accept_image(msg, received)
@@ -205,9 +188,9 @@ class VoNode(Node):
     def _accept_image(self, msg, received):
         if self.pipeline.camera is None:  # hold it (bounded) until the first CameraInfo
             if len(self._waiting) == self._waiting.maxlen:
-                self._counters.dropped += 1
+                self.counters.add('dropped')
             self._waiting.append((msg, received))
-            self._counters.last_problem = waiting = self.pipeline.waiting_for_camera()
+            self.counters.problem(waiting := self.pipeline.waiting_for_camera())
             self.get_logger().warning(f'image held: {waiting} on '
                                       f'{self.resolve_topic_name("camera_info")} (keeping the '
                                       f'last {self._waiting.maxlen} images until it arrives)',
@@ -216,15 +199,15 @@ class VoNode(Node):
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         try:  # the frame keeps the camera current now, whatever arrives later
             frame = self.pipeline.prepare(stamp_ns, *self.pipeline.decode(self._msgtype, msg),
-                                          tag=msg.header.frame_id)
+                                          tag=(msg.header.frame_id, received))
         except ValueError as error:
-            self._counters.rejected += 1
+            self.counters.add('rejected')
             self._report(f'image rejected: {error}')
             return
-        self._counters.dropped += int(self._frames.put((frame, received)))
+        self.counters.add('dropped', int(self.worker.put(frame)))
 
     def _on_reset(self, request, response):
-        self._frames.request_reset()
+        self.worker.request_reset()
         response.success, response.message = True, 'tracking restarts at the next frame; ' \
             'the pose continues from the last published one'
         return response
@@ -235,89 +218,58 @@ class VoNode(Node):
         self._last_restart = 'reset requested'
         self.get_logger().info('tracking restarted: reset requested')
 
-    def _on_failure(self, item, error):
-        self._counters.failed += 1
+    def _on_failure(self, frame, error):  # frame None: pipeline.finish() raised
+        self.counters.add('failed')
         self._state = 'error: frame failed'
-        self._report(f'frame at {item[0].stamp_ns} ns failed: {type(error).__name__}: {error}',
-                     'error')
+        what = f'frame at {frame.stamp_ns} ns' if frame is not None else 'the last frame'
+        self._report(f'{what} failed: {type(error).__name__}: {error}', 'error')
 
     def _report(self, message: str, level: str = 'warning'):
         """Record ``message`` as the last problem and log it, one line per kind per 5 s."""
-        self._counters.last_problem = message
-        suppressed = self._problems.admit(message)
-        if suppressed is None:
-            return
-        if suppressed:
-            message += f' ({suppressed} more like it in the last {PROBLEM_LOG_PERIOD_S:g} s)'
-        getattr(self.get_logger(), level)(message)
+        self.counters.problem(message)
+        self._problems.log(self.get_logger(), message, level)
 
-    def _process(self, item):
-        frame, received = item
-        output = self.pipeline.track(frame)
-        if output.restarted:
-            self._last_restart = output.restarted
-            self._report(f'{output.restarted}: restarting tracking')
-        if output.status == REJECTED:
-            self._counters.rejected += 1
-            self._report(output.reason)
-            return
-        if output.status == SKIPPED:  # input.stride skipped it (or the centred window holds it)
-            return
-        if output.status in (NON_FINITE, FAILED):
-            self._counters.failed += 1
-            self._counters.out_of_memory += int(output.out_of_memory)
-            what = 'non-finite output' if output.status == NON_FINITE else 'tracker failed'
-            self._state = 'error: out of memory' if output.out_of_memory else f'error: {what}'
-            self._report(f'frame at {frame.stamp_ns} ns: {output.reason}', 'error')
-            return
-        if self._frames.stopping:  # shutting down: the publishers may be gone
-            return
-        self._publish(output, output.tag if output.tag is not None else frame.tag)
-        self._startup.published(output)
-        self._counters.processed += 1
-        self._counters.latencies_ms.append(1e3 * (time.monotonic() - received))
+    def _process(self, pushed: Frame):
+        self._decided(self.pipeline.track(pushed))
 
-    def _publish(self, output: Output, frame_id: str):
-        stamp = Time(sec=output.stamp_ns // 1_000_000_000, nanosec=output.stamp_ns % 1_000_000_000)
-        odom_header = Header(stamp=stamp, frame_id=self.params.odom_frame)
-        pose = output.odom_T_base
-        self._odom_pub.publish(conversions.odometry_message(
-            odom_header, self.params.base_frame, pose, output.covariance, output.linear,
-            output.angular, into=self._odom_msg))
-        estimate = output.estimate
-        self._state = 'lost' if output.lost and estimate.index > 0 else 'tracking'
+    def _finish(self):  # the worker's last act: the frame the centred window holds back
+        if (frame := self.pipeline.finish()) is not None:
+            self._decided(frame)
+
+    def _decided(self, frame: Frame):
+        """Count, report and publish a frame the pipeline decided."""
+        if frame.restarted:
+            self._last_restart = frame.restarted
+            self._report(f'{frame.restarted}: restarting tracking')
+        if frame.status == REJECTED:
+            self.counters.add('rejected')
+            self._report(frame.reason)
+        elif frame.status in (NON_FINITE, FAILED):
+            self.counters.add('failed')
+            self.counters.add('out_of_memory', int(frame.out_of_memory))
+            what = 'non-finite output' if frame.status == NON_FINITE else 'tracker failed'
+            self._state = 'error: out of memory' if frame.out_of_memory else f'error: {what}'
+            self._report(f'frame at {frame.stamp_ns} ns: {frame.reason}', 'error')
+        if frame.status != TRACKED or self.worker.abandoned:  # abandoned: publishers may go
+            return  # skipped (input.stride, the centred window's first frame) or not tracked
+        frame_id, received = frame.tag
+        self._publishers.publish(frame, frame_id, self.pipeline.path)
+        estimate = frame.estimate
+        self._state = 'lost' if frame.lost and estimate.index > 0 else 'tracking'
         self._sources.add(estimate)
-        self._counters.motion_contradictions += int(estimate.motion_contradiction)
-        if self._tf is not None:
-            self._tf.sendTransform(conversions.transform_stamped(
-                odom_header, self.params.base_frame, pose))
-        self._path.append(conversions.pose_stamped(odom_header, pose))
-        self._path_pub.publish(Path(header=odom_header, poses=list(self._path)))
-        depth_header = Header(stamp=stamp, frame_id=frame_id)
-        self._depth_pub.publish(conversions.depth_message(depth_header, output.depth))
-        self._depth_info_pub.publish(conversions.camera_info_message(
-            depth_header, output.depth_intrinsics))
-        if self._points_pub is not None:
-            self._points_pub.publish(conversions.point_cloud_message(
-                depth_header, output.depth, output.depth_intrinsics,
-                self.params.points_decimation))
+        self.counters.add('motion_contradictions', int(estimate.motion_contradiction))
+        self._startup.published(frame)
+        self.counters.published(1e3 * (time.monotonic() - received))
 
     # -- diagnostics ----------------------------------------------------------------------
     def _publish_diagnostics(self):
-        now, busy = time.monotonic(), self._frames.busy_since
-        counters, restarts = self._counters, self.pipeline.restarts
-        window, self._diag_window = self._diag_window, (
-            now, counters.received, counters.processed, counters.rejected, counters.failed,
-            restarts)
-        stalled_s = now - busy if busy is not None else 0.0
-        level, message = diagnostic_level(
-            counters, window, restarts, self._state, self._last_restart, stalled_s,
-            self.params.diagnostics_stall_s, not self._worker.is_alive()
-            and not self._frames.stopping)
-        values = {'device': str(self.device),
-                  **diagnostic_values(counters, window, now, restarts, stalled_s),
-                  **self._sources.values(), 'state': self._state,
-                  'queue_mode': self.params.queue_mode, 'last_problem': counters.last_problem,
+        worker = self.worker
+        level, message, values = self._period.report(
+            self.counters.snapshot(), self.pipeline.restarts, self._state, self._last_restart,
+            worker.busy_since, self.params.diagnostics_stall_s,
+            not worker.thread.is_alive() and not worker.stopping)
+        values = {'device': str(self.device), **values, **self._sources.values(),
+                  'queue_mode': self.params.queue_mode,
                   'inference': describe_forwards(self.tracker.forwards),
                   'omp_wait_policy': self._threads['omp_wait_policy'],
                   'executor': self.executor_kind}
@@ -327,14 +279,14 @@ class VoNode(Node):
             'odometry', str(self.device), level, message, values))
 
     def stop(self, timeout_s: float = 5.0) -> bool:
-        """Stop the worker after the frame in hand, waiting ``timeout_s`` the first time.
+        """Stop the worker once it published the queue and ``pipeline.finish()``'s frame.
 
-        Returns whether it exited (False: a frame is still in hand and will be abandoned).
+        Returns whether it exited within ``timeout_s`` (False: abandoned, publishes no more).
         """
-        return self._frames.stop(timeout_s) if hasattr(self, '_frames') else True
+        return self.worker.stop(timeout_s) if hasattr(self, 'worker') else True
 
     def destroy_node(self):
-        """Stop the worker before the node goes."""
+        """Stop the worker (which publishes its last frames) before the publishers go."""
         self.stop()
         return super().destroy_node()
 

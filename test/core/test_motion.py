@@ -300,8 +300,8 @@ def test_diagnostics_report_the_contradiction_count():
     pytest.importorskip('diagnostic_msgs')
     from tcsfm_ros.ros.diagnostics import Counters, diagnostic_values
     counters = Counters()
-    assert diagnostic_values(counters, (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
+    assert diagnostic_values(counters.snapshot(), (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
         'motion_contradictions'] == '0'
-    counters.motion_contradictions += 3
-    assert diagnostic_values(counters, (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
+    counters.add('motion_contradictions', 3)
+    assert diagnostic_values(counters.snapshot(), (0.0, 0, 0, 0, 0, 0), 1.0, 0, 0.0)[
         'motion_contradictions'] == '3'

@@ -139,14 +139,14 @@ class Harness:
 
     def camera(self, msg, accepted=True):
         """Send a CameraInfo; wait until the node holds it (or counted its rejection)."""
-        rejected = self.node._counters.rejected
+        rejected = self.node.counters.snapshot().rejected
         self.info_pub.publish(msg)
         if accepted:
             key = (tuple(msg.k), tuple(msg.p), tuple(msg.d))
             _until(lambda: (self.node.pipeline.cameras.key or ())[:3] == key, 10,
                    'the camera model')
         else:
-            _until(lambda: self.node._counters.rejected > rejected, 10, 'the rejection')
+            _until(lambda: self.node.counters.snapshot().rejected > rejected, 10, 'the rejection')
 
     def frame(self):
         """Send the next image alone; return (its Odometry is finite, its depth camera K)."""
@@ -201,16 +201,17 @@ BAD = [
 def test_a_bad_camera_info_is_refused_once_per_kind_and_the_last_good_camera_kept(
         harness, fields, text):
     h = harness
-    good, restarts = h.node.pipeline.camera, h.node._session.restarts
+    good, restarts = h.node.pipeline.camera, h.node.pipeline.session.restarts
     assert not good.distorted and good.intrinsics.fx == pytest.approx(K[0])
-    logs, diagnostics, rejected = len(h.logs), len(h.diagnostics), h.node._counters.rejected
+    logs, diagnostics = len(h.logs), len(h.diagnostics)
+    rejected = h.node.counters.snapshot().rejected
     for _ in range(3):
         h.camera(_info(h.stamp_ns, **fields), accepted=False)
-    assert h.node._counters.rejected == rejected + 3
-    assert h.node._counters.last_problem.startswith(text)
+    assert h.node.counters.snapshot().rejected == rejected + 3
+    assert h.node.counters.snapshot().last_problem.startswith(text)
     finite, depth_k = h.frame()  # tracked with the last good camera, no restart
     assert finite and depth_k == pytest.approx(K)
-    assert h.node.pipeline.camera is good and h.node._session.restarts == restarts
+    assert h.node.pipeline.camera is good and h.node.pipeline.session.restarts == restarts
     status = _until(lambda: next((d for d in h.diagnostics[diagnostics:]
                                   if d[1].startswith('rejecting input: ' + text)
                                   and int(d[2]['rejected']) == rejected + 3), None),
@@ -223,8 +224,8 @@ def test_a_bad_camera_info_is_refused_once_per_kind_and_the_last_good_camera_kep
 
 def test_the_udacity_strong_distortion_is_accepted_and_used(harness):
     h = harness
-    logs, rejected, restarts = len(h.logs), h.node._counters.rejected, \
-        h.node._session.restarts
+    logs, rejected, restarts = len(h.logs), h.node.counters.snapshot().rejected, \
+        h.node.pipeline.session.restarts
     strong_p = _strong_p()
     h.camera(_info(h.stamp_ns, d=UDACITY_D, p=strong_p))
     camera = h.node.pipeline.camera
@@ -233,8 +234,8 @@ def test_the_udacity_strong_distortion_is_accepted_and_used(harness):
         finite, depth_k = h.frame()
         assert finite and depth_k == pytest.approx(
             [strong_p[0], 0.0, strong_p[2], 0.0, strong_p[5], strong_p[6], 0.0, 0.0, 1.0])
-    assert h.node._counters.rejected == rejected
-    assert h.node._session.restarts == restarts + 1  # a new camera: tracking restarts on it
+    assert h.node.counters.snapshot().rejected == rejected
+    assert h.node.pipeline.session.restarts == restarts + 1  # a new camera: tracking restarts
     assert 'camera changed from' in h.lines(logs, 'camera changed')[0][1]
     assert not [line for _, line in h.logs[logs:] if 'camera_info rejected' in line]
 
@@ -255,8 +256,8 @@ def test_a_bad_first_camera_info_holds_the_images_and_says_why():
                         'a diagnostics status saying why the images wait')
         assert status[0] == WARN and status[1] in ('waiting for camera_info',
                                                    f'rejecting input: {status[2]["last_problem"]}')
-        _until(lambda: h.node._counters.received == 2, 10, 'the two images')
-        assert h.node._counters.last_problem.startswith(why)
+        _until(lambda: h.node.counters.snapshot().received == 2, 10, 'the two images')
+        assert h.node.counters.snapshot().last_problem.startswith(why)
         lines = h.lines(logs, 'image held: no usable camera_info yet (the last was rejected: ')
         assert len(lines) == 1 and lines[0][0] == LOG_WARN  # throttled: one for both images
         assert not h.odometry

@@ -336,8 +336,8 @@ def bad_input_node():
 
 def _counter(harness, name):
     if name == 'restarts':
-        return harness.node._session.restarts
-    return getattr(harness.node._counters, name)
+        return harness.node.pipeline.session.restarts
+    return getattr(harness.node.counters.snapshot(), name)
 
 
 def _lines(harness, since, text):
@@ -360,7 +360,8 @@ def test_bad_input_one_line_a_status_and_good_frames_go_on(bad_input_node, send,
     h.odometry_for(h.send_good())  # tracking before the bad input
     logs, diagnostics, before = len(h.logs), len(h.diagnostics), _counter(h, counter)
     send(h)
-    _until(lambda: log_text in h.node._counters.last_problem, 20, f'last_problem {log_text!r}')
+    _until(lambda: log_text in h.node.counters.snapshot().last_problem, 20,
+           f'last_problem {log_text!r}')
     assert _counter(h, counter) > before
     good = h.send_good()
     assert h.odometry_for(good)[1], 'the Odometry after the bad input is not finite'
@@ -371,7 +372,7 @@ def test_bad_input_one_line_a_status_and_good_frames_go_on(bad_input_node, send,
     assert len(lines) == 1, f'{len(lines)} log lines for {log_text!r}: {lines}'
     assert lines[0][0] == LOG_WARN
     assert all(finite for _, finite, _ in h.odometry), 'a non-finite Odometry was published'
-    assert h.node._worker.is_alive()
+    assert h.node.worker.thread.is_alive()
     # Good frames alone bring the status back to OK.
     for _ in range(3):
         h.odometry_for(h.send_good())
@@ -422,17 +423,17 @@ def test_compressed_images_that_do_not_decode():
         for messages, text in cases:
             h.odometry_for(good())
             logs, diagnostics = len(h.logs), len(h.diagnostics)
-            rejected = h.node._counters.rejected
+            rejected = h.node.counters.snapshot().rejected
             for data, image_format in messages:
                 h.compressed_pub.publish(_compressed_msg(h.next_stamp(), data, image_format))
-            _until(lambda: h.node._counters.rejected >= rejected + len(messages), 20,
+            _until(lambda: h.node.counters.snapshot().rejected >= rejected + len(messages), 20,
                    f'{len(messages)} x {text!r}')
-            assert text in h.node._counters.last_problem
+            assert text in h.node.counters.snapshot().last_problem
             assert h.odometry_for(good())[1]
             status = h.diagnostic(diagnostics, lambda d: text in d[1], what=repr(text))
             assert status[0] == WARN and status[1].startswith('rejecting input: ')
             assert len(_logged_lines(h, logs, text)) == 1, h.logs[logs:]
-        assert h.node._worker.is_alive()
+        assert h.node.worker.thread.is_alive()
     finally:
         h.close()
 
@@ -507,7 +508,7 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
     for _ in range(2):  # tracking (so the egomotion network runs on the faulty frame)
         h.odometry_for(h.send_good())
     logs, diagnostics = len(h.logs), len(h.diagnostics)
-    before, restarts = _counter(h, counter), h.node._session.restarts
+    before, restarts = _counter(h, counter), h.node.pipeline.session.restarts
     published = len(h.odometry)
     h.faulty[network].mode = mode
     try:
@@ -515,7 +516,7 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
         _until(lambda: _counter(h, counter) > before, 30, f'{counter} to grow')
     finally:
         h.faulty[network].mode = None
-    assert h.node._session.restarts > restarts, 'the tracker was not reset'
+    assert h.node.pipeline.session.restarts > restarts, 'the tracker was not reset'
     good = h.send_good()
     assert h.odometry_for(good)[1]
     assert bad not in [o[0] for o in h.odometry[published:]], 'the failed frame was published'
@@ -530,7 +531,7 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
     lines = _logged_lines(h, logs, log_text)
     assert len(lines) == 1 and lines[0][0] == LOG_ERROR, h.logs[logs:]
     h.logged_at[log_text] = lines[0][2]
-    assert h.node._worker.is_alive()
+    assert h.node.worker.thread.is_alive()
     for _ in range(2):
         h.odometry_for(h.send_good())
     since = len(h.diagnostics)
@@ -766,7 +767,7 @@ def test_soak_5000_frames_memory_path_and_latency_stay_bounded(tmp_path):
         _until(lambda: h.odometry_count >= SOAK_FRAMES, 60, f'{SOAK_FRAMES} Odometry')
         elapsed = time.monotonic() - started
         time.sleep(0.5)
-        counters = h.node._counters
+        counters = h.node.counters.snapshot()
         assert h.odometry_count == SOAK_FRAMES and counters.processed == SOAK_FRAMES
         assert counters.rejected == 2 * (SOAK_FRAMES // BAD_EVERY)  # and nothing else
         assert counters.dropped == 0 and counters.failed == 0

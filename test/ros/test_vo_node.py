@@ -257,7 +257,7 @@ def test_latest_mode_stays_bounded_and_counts_drops():
             sent += 1
             time.sleep(0.02)
         time.sleep(1.5)
-        assert len(node._queue) <= 1
+        assert len(node.worker.queue) <= 1
         burst = arrivals[warm:]
         assert 0 < len(burst) < sent
         latencies = sorted(t - _stamp_ns(m) * 1e-9 for t, m in burst)
@@ -275,7 +275,7 @@ def test_latest_mode_stays_bounded_and_counts_drops():
         assert diagnostics
         values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
         assert int(values['dropped']) > 0
-        assert int(values['dropped']) + int(values['processed']) + len(node._queue) \
+        assert int(values['dropped']) + int(values['processed']) + len(node.worker.queue) \
             >= int(values['received']) - 1
         assert diagnostics[-1].status[0].level != 0 or values['dropped'] == '0'
     finally:
