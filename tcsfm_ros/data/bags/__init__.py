@@ -37,7 +37,8 @@ and TF; ``/clock`` as the stamps advance).
 
 Modules: :mod:`.records` (the dataclasses, message type names, :class:`BagError`),
 :mod:`.storage` (opening any storage format; :mod:`.mcap_recovery` and
-:mod:`.sqlite_recovery` read damaged MCAP / sqlite3 files, :mod:`.typestores` the message
+:mod:`.sqlite_recovery` read damaged MCAP / sqlite3 files, sharing :mod:`.recovery`;
+:mod:`.typestores` the message
 definitions), :mod:`.reader` (:class:`BagReader`), :mod:`.tf_chain` (TF chain resolution),
 :mod:`.messages` (message <-> numpy conversions, including :func:`pose_msg_to_matrix`, the one
 pose message -> matrix conversion, and the content of every message built, which the node's
