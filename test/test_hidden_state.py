@@ -214,6 +214,24 @@ def test_the_console_scripts_are_the_light_entry_points():
     assert "'tcsfm = tcsfm_ros.cli.main:main'" in setup
 
 
+def test_the_commands_size_torchs_pools_once_from_set_and_only_when_named():
+    import torch
+
+    from tcsfm_ros.cli.arguments import size_torch_pools
+    from tcsfm_ros.core.config import ConfigError
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        size_torch_pools({'egomotion.iterations': 1})  # not named: torch's own choice stands
+        assert torch.get_num_threads() == 2
+        size_torch_pools({'inference.threads': 1})
+        assert torch.get_num_threads() == 1
+        with pytest.raises(ConfigError, match='inference.threads'):
+            size_torch_pools({'inference.threads': -1})
+    finally:
+        torch.set_num_threads(before)
+
+
 # -- no private name of another module -------------------------------------------------------
 def _private(name):
     return name.startswith('_') and not (name.startswith('__') and name.endswith('__'))
