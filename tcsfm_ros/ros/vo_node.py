@@ -100,7 +100,7 @@ class VoNode(Node):
         self._create_interfaces()
         self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
                                       self.params.path_max_length, self.params.lost_quality,
-                                      self._publishers.path_entry)
+                                      self._outputs.path_entry)
         self._state = 'waiting for camera_info'
         self.counters = Counters()
         self._problems = ProblemLog()
@@ -156,7 +156,7 @@ class VoNode(Node):
         for msgtype, msg_class in ((CAMERA_INFO_MSGTYPE, CameraInfo),
                                    (self._msgtype, self._msg_class)):  # build the parsers now
             conversions.from_cdr(serialize_message(msg_class()), msgtype, msg_class)
-        self._publishers = FramePublishers(self, self.params)
+        self._outputs = FramePublishers(self, self.params)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -253,7 +253,7 @@ class VoNode(Node):
         if frame.status != TRACKED or self.worker.abandoned:  # abandoned: publishers may go
             return  # skipped (input.stride, the centred window's first frame) or not tracked
         frame_id, received = frame.tag
-        self._publishers.publish(frame, frame_id, self.pipeline.path)
+        self._outputs.publish(frame, frame_id, self.pipeline.path)
         estimate = frame.estimate
         self._state = 'lost' if frame.lost and estimate.index > 0 else 'tracking'
         self._sources.add(estimate)

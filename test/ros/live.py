@@ -63,7 +63,8 @@ def play_into_node(bag, parameters: dict, image_topic: str, info_topic: str, fra
         parameters: the node's parameter overrides (``{'model_path': ...}``).
         image_topic, info_topic: the bag's topics (remapped onto the node's).
         frames: image messages the bag holds (checked against what was played).
-        expected: Odometry messages to wait for (up to ``timeout_s`` s after playing).
+        expected: Odometry messages to wait for (up to ``timeout_s`` s after playing) before
+            the node is stopped (and publishes the frame a centred window holds back).
         rate: playback speed factor.
         read_back: parameter names whose values the node had after start-up.
 
@@ -96,6 +97,9 @@ def play_into_node(bag, parameters: dict, image_topic: str, info_topic: str, fra
         deadline = time.monotonic() + timeout_s
         while len(odometry) < expected and time.monotonic() < deadline:
             time.sleep(0.05)
+        # Stop the node as its main does on SIGINT, while the listener still spins: it
+        # publishes what a centred window holds back (pipeline.finish()), as replay does.
+        assert node.stop(timeout_s), 'the node did not stop'
         time.sleep(0.5)  # anything extra would arrive now
     finally:
         spinner.stop()
