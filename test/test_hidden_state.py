@@ -8,13 +8,16 @@ Issue 31's three rules over ``tcsfm_ros/``, each with a self-test on a bad snipp
   OpenMP's waiting policy before torch loads;
 * no module uses a ``_private`` name of another module of the package: imported from it,
   read off it (``module._x``), or read off one of its objects (``obj._x`` where ``_x`` is
-  defined only in other modules; ``self._x`` is a class's own, inherited or not).
+  defined only in other modules; ``self._x`` is a class's own, inherited or not);
+* and no edge the import graph cannot see: ``bench/`` starts no process of ``ros/`` or
+  ``cli/`` (``python -m tcsfm_ros.ros...``); those are handed to it by ``tcsfm bench``.
 """
 
 import ast
 import json
 import os
 from pathlib import Path
+import re
 import subprocess
 import sys
 import textwrap
@@ -353,3 +356,59 @@ def test_no_module_uses_a_private_name_of_another():
     offences = private_uses(package_modules())
     assert not offences, ('private names used across modules of tcsfm_ros/ (make them '
                           'public, or give the module a public seam):\n' + '\n'.join(offences))
+
+
+# -- no process edge the import graph cannot see ------------------------------------------------
+#: A module of ros/ or cli/ named as a process to start: ``-m tcsfm_ros.ros.x`` in a command
+#: line, or a string that is such a module's name (an argv item).
+STARTS_ROS_OR_CLI = re.compile(r'(^|-m\s+)tcsfm_ros\.(ros|cli)(\.\w+)*(\s|$)')
+
+
+def _docstrings(tree):
+    """Return the ids of the docstring constants of ``tree`` (they name modules to a reader)."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) \
+                and node.body and isinstance(node.body[0], ast.Expr) \
+                and isinstance(node.body[0].value, ast.Constant):
+            found.add(id(node.body[0].value))
+    return found
+
+
+def process_edges(modules):
+    """Return ``'module:line starts ...'`` for every string that starts a ros/ or cli/ module."""
+    edges = []
+    for name, path in modules.items():
+        tree = _tree(path)
+        docstrings = _docstrings(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                    and id(node) not in docstrings and STARTS_ROS_OR_CLI.search(node.value):
+                edges.append((name, node.lineno, node.value.strip()))
+    return [f'{name}:{line} starts {what!r}' for name, line, what in sorted(edges)]
+
+
+def test_the_process_rule_finds_a_command_line_naming_ros_or_cli(tmp_path):
+    (tmp_path / 'pkg').mkdir()
+    (tmp_path / 'pkg' / 'node.py').write_text(textwrap.dedent("""
+        \"\"\"Started as python -m tcsfm_ros.ros.bench_node (a docstring says so: fine).\"\"\"
+        import sys
+        SKIPPED = 'no harness (tcsfm bench runs tcsfm_ros.ros.bench_node)'
+
+
+        def start(spec):
+            inner = f'ROS_DOMAIN_ID=9 {sys.executable} -m tcsfm_ros.ros.bench_node --driver {spec}'
+            return [sys.executable, '-m', 'tcsfm_ros.cli.main', 'replay'], inner
+    """))
+    assert process_edges(package_modules(tmp_path, 'pkg')) == [
+        "pkg.node:8 starts '-m tcsfm_ros.ros.bench_node --driver'",
+        "pkg.node:9 starts 'tcsfm_ros.cli.main'"]
+
+
+def test_the_bench_starts_no_process_of_ros_or_cli():
+    bench = {name: path for name, path in package_modules().items()
+             if name.startswith('tcsfm_ros.bench')}
+    assert bench, 'no modules under tcsfm_ros/bench'
+    edges = process_edges(bench)
+    assert not edges, ('bench/ starts ros/ or cli/ as a process (a cycle the import graph '
+                       'cannot see: hand it in from tcsfm bench):\n' + '\n'.join(edges))
