@@ -122,13 +122,13 @@ def default_parameters(config: Optional[Config] = None) -> Dict[str, Any]:
 
 
 def build_config(values: Dict[str, Any], model_config: Config) -> Config:
-    """Return the core config: the checkpoint's ``model_config`` with parameter values on top."""
-    overrides = {name: value for name, value in values.items()
-                 if name.split('.', 1)[0] in CORE_SECTIONS}
-    for name in ('camera.base_T_camera_xyz', 'camera.base_T_camera_rpy'):
-        if name in overrides:
-            overrides[name] = tuple(overrides[name])
-    return model_config.with_overrides(overrides)
+    """Return the core config: the checkpoint's ``model_config`` with parameter values on top.
+
+    A ROS double array (a list or an array) becomes a tuple in
+    :class:`tcsfm_ros.core.config.CameraConfig`.
+    """
+    return model_config.with_overrides({name: value for name, value in values.items()
+                                        if name.split('.', 1)[0] in CORE_SECTIONS})
 
 
 def build_node_parameters(values: Dict[str, Any]) -> NodeParameters:
