@@ -187,7 +187,9 @@ def _run_mode(spec, model, mode: str):
                 context=context, namespace=namespace,
                 parameter_overrides=[Parameter('queue.mode', value=mode),
                                      Parameter('device', value='cpu'),
-                                     Parameter('executor', value=spec.get('executor', 'auto'))])
+                                     Parameter('executor', value=spec.get('executor', 'auto')),
+                                     # torch's pools: sized once, by the node, from its config
+                                     Parameter('inference.threads', value=spec['threads'])])
     tracked = {}
     track = vo.tracker.track
 
@@ -218,13 +220,12 @@ def driver(spec_path) -> int:
     """Run vo_node in this process and the camera harness in a child; write the raw records.
 
     Writes ``spec['out']``: ``{'model', 'bare_tracker_ms': [ms], 'modes': {'latest' | 'all':
-    {'recorded', 'tracked': [[stamp_ns, ms]], 'node_counters'}}}``.
+    {'recorded', 'tracked': [[stamp_ns, ms]], 'node_counters'}}}``. torch's pools are the
+    node's, sized from ``inference.threads`` = ``spec['threads']`` as vo_node sizes them; the
+    bare tracker, timed after, runs with the same.
     """
-    import torch
-
     from tcsfm_ros.core.config import ModelConfig
     spec = json.loads(Path(spec_path).read_text())
-    torch.set_num_threads(spec['threads'])
     model = ModelConfig(**spec['model'])
     modes = {mode: _run_mode(spec, model, mode) for mode in ('latest', 'all')}
     results = {'model': spec['model'], 'bare_tracker_ms': _bare_tracker_ms(spec, model),
