@@ -80,19 +80,8 @@ def test_invalid_values_stop_the_node_naming_the_parameter(checkpoint, argument,
     assert name in process.stderr, process.stderr
 
 
-def test_sigint_mid_stream_shuts_down_cleanly(checkpoint):
-    process = _start('-p', f'model_path:={checkpoint}')
-    try:
-        _wait_for_line(process, 'tracking on')
-        process.send_signal(signal.SIGINT)
-        output, _ = process.communicate(timeout=20)
-        assert process.returncode == 0, output
-    finally:
-        if process.poll() is None:
-            process.kill()
-
-
 def test_an_undeclared_parameter_is_a_warning_naming_the_nearest_declared_one(checkpoint):
+    # Also SIGINT once tracking: a clean exit with status 0 (SIGTERM: the params-file test).
     process = _start('-p', 'model:=x.pt', '-p', f'model_path:={checkpoint}',
                      '-p', 'egomotion.iteration:=2')
     try:
