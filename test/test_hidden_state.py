@@ -90,6 +90,11 @@ IMPORT_PROBE = textwrap.dedent("""
         before = dict(os.environ)
         try:
             importlib.import_module(name)
+        except ModuleNotFoundError as error:  # a library this installation lacks: not run
+            if not (error.name or '').startswith('tcsfm_ros'):
+                continue
+            changes[name] = ['import failed: %s' % error]
+            continue
         except Exception as error:
             changes[name] = ['import failed: %s: %s' % (type(error).__name__, error)]
             continue
@@ -119,7 +124,8 @@ def environment_changes(names, path=REPO_ROOT, libraries=()):
     ``libraries`` (third-party modules) are imported first, so what they change themselves
     as they load (OpenCV prepends its folder to ``LD_LIBRARY_PATH``) is not charged to the
     package. The modules are then imported one after the other, each after those before it,
-    so a change is charged to the first module whose import makes it. ``OMP_WAIT_POLICY`` is
+    so a change is charged to the first module whose import makes it; one that needs a
+    library this installation lacks (rclpy outside ROS) is left out. ``OMP_WAIT_POLICY`` is
     removed from the interpreter's environment first, so that setting it shows.
     """
     env = {k: v for k, v in os.environ.items() if k != 'OMP_WAIT_POLICY'}
@@ -137,8 +143,12 @@ def test_the_environment_rule_finds_an_import_that_sets_a_variable(tmp_path):
     (tmp_path / 'pkg' / 'quiet.py').write_text('import os\nPATH = os.environ.get("PATH")\n')
     (tmp_path / 'pkg' / 'loud.py').write_text(
         'import os\nos.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")\n')
-    changes = environment_changes(['pkg', 'pkg.quiet', 'pkg.loud'], tmp_path, ['json'])
-    assert changes == {'pkg.loud': ["OMP_WAIT_POLICY: None -> 'PASSIVE'"]}
+    (tmp_path / 'pkg' / 'broken.py').write_text('raise RuntimeError("at import")\n')
+    (tmp_path / 'pkg' / 'extra.py').write_text('import not_installed_anywhere  # noqa\n')
+    changes = environment_changes(['pkg', 'pkg.quiet', 'pkg.loud', 'pkg.broken', 'pkg.extra'],
+                                  tmp_path, ['json'])
+    assert changes == {'pkg.loud': ["OMP_WAIT_POLICY: None -> 'PASSIVE'"],
+                       'pkg.broken': ['import failed: RuntimeError: at import']}
 
 
 def test_importing_a_module_changes_no_environment_variable():
