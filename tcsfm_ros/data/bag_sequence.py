@@ -21,7 +21,7 @@ from tcsfm_ros.camera.undistort import CameraCache
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.core.session import restart_reason
 from tcsfm_ros.data.bags import BagError, BagReader, CameraFrame, FrameError
-from tcsfm_ros.data.frames import Frame, FrameSource, PathLike, to_rgb8
+from tcsfm_ros.data.frames import DatasetFrame, FrameSource, PathLike, to_rgb8
 from tcsfm_ros.data.robotcar import interpolate_poses
 
 #: ``prepare(undistorted image, its intrinsics) -> (network image, network intrinsics,
@@ -110,15 +110,15 @@ class BagSequence(FrameSource):
         """Name the bag."""
         return f'BagSequence({str(self.path)!r})'
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Return frame ``index`` (RGB; gray replicated)."""
         index = self._check_index(index)
         image, was_mono = to_rgb8(self._images[index], source=self.names[index])
         pose = None if self.poses is None else self.poses[index]
-        return Frame(image=image, intrinsics=self._intrinsics[index],
-                     stamp_ns=self.stamps_ns[index],
-                     world_T_camera=None if pose is None else pose.copy(), depth=None,
-                     name=self.names[index], was_mono=was_mono)
+        return DatasetFrame(image=image, intrinsics=self._intrinsics[index],
+                            stamp_ns=self.stamps_ns[index],
+                            world_T_camera=None if pose is None else pose.copy(), depth=None,
+                            name=self.names[index], was_mono=was_mono)
 
 
 class SegmentSource(FrameSource):
@@ -127,14 +127,14 @@ class SegmentSource(FrameSource):
     has_poses = False
     has_depth = False
 
-    def __init__(self, frames: List[Frame], name: str):
+    def __init__(self, frames: List[DatasetFrame], name: str):
         self.frames, self.name = list(frames), name
 
     def __len__(self) -> int:
         """Return the number of frames."""
         return len(self.frames)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Return frame ``index`` (network-sized RGB uint8, network intrinsics)."""
         return self.frames[self._check_index(index)]
 
@@ -151,7 +151,7 @@ class BagSegments:
         path: the bag.
         topic: the image topic read.
         segments: runs of frames the tracker would see one after the other (``input.stride``
-            applied), each a list of :class:`Frame` at the network's size (RGB uint8, the
+            applied), each a list of :class:`DatasetFrame` at the network's size (RGB uint8, the
             network's intrinsics, the bag's stamp, name ``<bag>/<message index>``).
         messages: image messages read.
         skipped: frames left out by ``input.stride`` (as the tracker skips them).
@@ -162,7 +162,7 @@ class BagSegments:
 
     path: Path
     topic: str
-    segments: List[List[Frame]] = field(default_factory=list)
+    segments: List[List[DatasetFrame]] = field(default_factory=list)
     messages: int = 0
     skipped: int = 0
     rejected: List[Tuple[int, str]] = field(default_factory=list)
@@ -199,7 +199,7 @@ class _SegmentBuilder:
         self.last_stamp: Optional[int] = None
         self.last_intrinsics: Optional[Intrinsics] = None
         self.seen = 0
-        self.current: List[Frame] = []
+        self.current: List[DatasetFrame] = []
         self.reason = ''
 
     def split(self, reason: str) -> None:
@@ -258,9 +258,9 @@ class _SegmentBuilder:
             return self.reject(item.index, f'frame rejected: {error}')
         if not self.current and self.found.segments:
             self.found.splits.append(self.reason)
-        self.current.append(Frame(image=network_image, intrinsics=network_k, stamp_ns=stamp,
-                                  name=f'{self.found.path.name}/{item.index:06d}',
-                                  was_mono=bool(was_mono)))
+        self.current.append(DatasetFrame(image=network_image, intrinsics=network_k, stamp_ns=stamp,
+                                         name=f'{self.found.path.name}/{item.index:06d}',
+                                         was_mono=bool(was_mono)))
         return None
 
 

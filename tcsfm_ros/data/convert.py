@@ -9,7 +9,7 @@ ground-truth camera pose (``geometry_msgs/PoseStamped`` of the camera's optical 
 from typing import Callable, Iterator, Optional
 
 from tcsfm_ros.data.bags import CameraFrame, PoseSample, write_bag
-from tcsfm_ros.data.frames import Frame, FrameSource
+from tcsfm_ros.data.frames import DatasetFrame, FrameSource
 
 IMAGE_TOPIC = '/camera/image_raw'
 INFO_TOPIC = '/camera/camera_info'
@@ -18,7 +18,7 @@ CAMERA_FRAME = 'camera_optical_frame'
 WORLD_FRAME = 'world'
 
 
-def camera_frame(index: int, frame: Frame) -> CameraFrame:
+def camera_frame(index: int, frame: DatasetFrame) -> CameraFrame:
     """Return the bag writer's view of a dataset frame (grey stays one channel)."""
     image = frame.image[..., 0] if frame.was_mono else frame.image
     return CameraFrame(index, frame.stamp_ns, image, 'mono8' if frame.was_mono else 'rgb8',

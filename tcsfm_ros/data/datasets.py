@@ -1,7 +1,7 @@
 """Dataset loaders behind one interface; import them from here.
 
 Every loader is a :class:`~tcsfm_ros.data.frames.FrameSource` (a ``torch`` ``Dataset`` of
-:class:`~tcsfm_ros.data.frames.Frame` s at native resolution) for one sequence;
+:class:`~tcsfm_ros.data.frames.DatasetFrame` s at native resolution) for one sequence;
 :class:`~tcsfm_ros.data.windows.WindowDataset` turns any of them into resized network samples
 (``[T,3,H,W]`` windows with rescaled intrinsics, stamps, poses and depth).
 
@@ -18,7 +18,7 @@ Every loader is a :class:`~tcsfm_ros.data.frames.FrameSource` (a ``torch`` ``Dat
 
 from tcsfm_ros.data.bag_sequence import BagSequence
 from tcsfm_ros.data.folder import ImageFolder, load_intrinsics_file
-from tcsfm_ros.data.frames import Frame, FrameSource
+from tcsfm_ros.data.frames import DatasetFrame, FrameSource
 from tcsfm_ros.data.kitti import (kitti_raw_split_dataset, KittiOdometrySequence,
                                   KittiRawCalibration, KittiRawDrive, load_eigen_split,
                                   project_velodyne, read_kitti_poses, read_velodyne, SplitEntry)
@@ -27,7 +27,8 @@ from tcsfm_ros.data.scannet import ScanNetScene
 from tcsfm_ros.data.windows import resize_depth, WindowDataset
 
 __all__ = [
-    'BagSequence', 'CameraModel', 'Frame', 'FrameSource', 'ImageFolder', 'kitti_raw_split_dataset',
+    'BagSequence', 'CameraModel', 'DatasetFrame', 'FrameSource', 'ImageFolder',
+    'kitti_raw_split_dataset',
     'KittiOdometrySequence', 'KittiRawCalibration', 'KittiRawDrive', 'load_eigen_split',
     'load_intrinsics_file', 'project_velodyne', 'read_kitti_poses', 'read_velodyne',
     'resize_depth', 'RobotCarSequence', 'ScanNetScene', 'SplitEntry', 'WindowDataset',

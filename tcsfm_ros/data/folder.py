@@ -8,8 +8,8 @@ import numpy as np
 import yaml
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.frames import (check_image_size, Frame, FrameSource, list_images, PathLike,
-                                   read_rgb, require_file)
+from tcsfm_ros.data.frames import (check_image_size, DatasetFrame, FrameSource, list_images,
+                                   PathLike, read_rgb, require_file)
 from tcsfm_ros.data.kitti import read_kitti_poses
 
 
@@ -147,11 +147,12 @@ class ImageFolder(FrameSource):
         """Name the folder."""
         return f'ImageFolder({str(self.folder)!r})'
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load frame ``index``."""
         index = self._check_index(index)
         image, was_mono = read_rgb(self.image_paths[index])
         check_image_size(image, self.intrinsics, str(self.image_paths[index]))
-        return Frame(image=image, intrinsics=self.intrinsics, stamp_ns=self.stamps_ns[index],
-                     world_T_camera=None if self.poses is None else self.poses[index].copy(),
-                     depth=None, name=self.image_paths[index].stem, was_mono=was_mono)
+        return DatasetFrame(
+            image=image, intrinsics=self.intrinsics, stamp_ns=self.stamps_ns[index],
+            world_T_camera=None if self.poses is None else self.poses[index].copy(),
+            depth=None, name=self.image_paths[index].stem, was_mono=was_mono)

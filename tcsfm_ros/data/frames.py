@@ -1,10 +1,10 @@
-"""The one interface every dataset loader implements: a sequence of :class:`Frame` s.
+"""The one interface every dataset loader implements: a sequence of :class:`DatasetFrame` s.
 
 A :class:`FrameSource` is one recorded sequence (a KITTI odometry sequence, a KITTI raw drive, a
 RobotCar traversal, a ScanNet scene, an image folder, a bag). It is a ``torch`` map-style
-``Dataset`` whose items are :class:`Frame` s at the *native* resolution of the images (after any
-fixed preprocessing the dataset needs, such as RobotCar's demosaic, undistortion and bonnet
-crop); :class:`tcsfm_ros.data.windows.WindowDataset` turns a source into resized network
+``Dataset`` whose items are :class:`DatasetFrame` s at the *native* resolution of the images
+(after any fixed preprocessing the dataset needs, such as RobotCar's demosaic, undistortion and
+bonnet crop); :class:`tcsfm_ros.data.windows.WindowDataset` turns a source into resized network
 samples.
 
 Conventions: images are ``H x W x 3`` ``uint8`` RGB (a gray camera is replicated to three
@@ -31,7 +31,7 @@ IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.ppm', '.pgm', '.bmp', '.tif', '.tif
 
 
 @dataclass
-class Frame:
+class DatasetFrame:
     """One image of a sequence with what the dataset knows about it.
 
     Attributes:
@@ -71,14 +71,14 @@ class FrameSource(Dataset, abc.ABC):
         """Return the number of frames."""
 
     @abc.abstractmethod
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load frame ``index`` (0-based; negative indices count from the end)."""
 
-    def __getitem__(self, index: int) -> Frame:
+    def __getitem__(self, index: int) -> DatasetFrame:
         """Return ``frame(index)``."""
         return self.frame(index)
 
-    def __iter__(self) -> Iterator[Frame]:
+    def __iter__(self) -> Iterator[DatasetFrame]:
         """Yield every frame in order."""
         for index in range(len(self)):
             yield self.frame(index)

@@ -20,8 +20,8 @@ import numpy as np
 from torch.utils.data import ConcatDataset
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.frames import (Frame, FrameSource, list_images, PathLike, read_depth_png,
-                                   read_rgb, require_file)
+from tcsfm_ros.data.frames import (DatasetFrame, FrameSource, list_images, PathLike,
+                                   read_depth_png, read_rgb, require_file)
 
 #: KITTI raw cameras are triggered by the Velodyne at 10 Hz.
 KITTI_RAW_NOMINAL_PERIOD_NS = 100_000_000
@@ -138,14 +138,14 @@ class KittiOdometrySequence(FrameSource):
         """Name the sequence and camera."""
         return f'KittiOdometrySequence({str(self.root)!r}, {self.sequence!r}, {self.camera})'
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load frame ``index``."""
         index = self._check_index(index)
         image, was_mono = read_rgb(self.image_paths[index])
-        return Frame(image=image, intrinsics=self.intrinsics, stamp_ns=int(self.stamps_ns[index]),
-                     world_T_camera=None if self.poses is None else self.poses[index].copy(),
-                     depth=None, name=f'{self.sequence}/{self.image_paths[index].stem}',
-                     was_mono=was_mono)
+        return DatasetFrame(
+            image=image, intrinsics=self.intrinsics, stamp_ns=int(self.stamps_ns[index]),
+            world_T_camera=None if self.poses is None else self.poses[index].copy(),
+            depth=None, name=f'{self.sequence}/{self.image_paths[index].stem}', was_mono=was_mono)
 
 
 @dataclass(frozen=True)
@@ -355,7 +355,7 @@ class KittiRawDrive(FrameSource):
                                     self.intrinsics.width, self.intrinsics.height)
         return None
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load frame ``index`` with its depth (when a depth source is configured)."""
         index = self._check_index(index)
         image, was_mono = read_rgb(self.image_paths[index])
@@ -364,8 +364,9 @@ class KittiRawDrive(FrameSource):
             raise ValueError(f'depth of {self.image_paths[index]} is {depth.shape[::-1]} '
                              f'(W x H), the image {image.shape[1::-1]}')
         name = f'{self.drive_dir.name}/image_0{self.camera}/{self.image_paths[index].stem}'
-        return Frame(image=image, intrinsics=self.intrinsics, stamp_ns=int(self.stamps_ns[index]),
-                     world_T_camera=None, depth=depth, name=name, was_mono=was_mono)
+        return DatasetFrame(
+            image=image, intrinsics=self.intrinsics, stamp_ns=int(self.stamps_ns[index]),
+            world_T_camera=None, depth=depth, name=name, was_mono=was_mono)
 
 
 class SplitEntry(NamedTuple):

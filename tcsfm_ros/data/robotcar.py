@@ -43,7 +43,7 @@ import torch
 from tcsfm_ros.camera.images import mono16_to_mono8
 from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.frames import (Frame, FrameSource, list_images, PathLike, require_file,
+from tcsfm_ros.data.frames import (DatasetFrame, FrameSource, list_images, PathLike, require_file,
                                    to_rgb8)
 
 #: Sensor pattern name -> OpenCV conversion (see the module docstring for the naming trap).
@@ -338,7 +338,7 @@ class RobotCarSequence(FrameSource):
         """Name the folder."""
         return f'RobotCarSequence({str(self.folder)!r})'
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load, demosaic, undistort and crop frame ``index``."""
         index = self._check_index(index)
         image = demosaic(self._read_raw(self.image_paths[index]), self.pattern)
@@ -346,7 +346,8 @@ class RobotCarSequence(FrameSource):
             image = self.model.undistort(image)
         image = np.ascontiguousarray(image[:image.shape[0] - self.bonnet_rows])
         pose = None if self.poses is None else self.poses[index]
-        return Frame(image=image, intrinsics=self.intrinsics,
-                     stamp_ns=int(self.stamps_us[index]) * 1000,
-                     world_T_camera=None if pose is None else pose.copy(), depth=None,
-                     name=f'{self.model.name}/{self.image_paths[index].stem}', was_mono=False)
+        return DatasetFrame(image=image, intrinsics=self.intrinsics,
+                            stamp_ns=int(self.stamps_us[index]) * 1000,
+                            world_T_camera=None if pose is None else pose.copy(), depth=None,
+                            name=f'{self.model.name}/{self.image_paths[index].stem}',
+                            was_mono=False)

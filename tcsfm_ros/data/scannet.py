@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.frames import (Frame, FrameSource, list_images, PathLike, read_depth_png,
-                                   read_rgb, require_file)
+from tcsfm_ros.data.frames import (DatasetFrame, FrameSource, list_images, PathLike,
+                                   read_depth_png, read_rgb, require_file)
 
 #: The structure sensor and colour camera run at 30 Hz; exports carry no timestamps.
 SCANNET_NOMINAL_FPS = 30.0
@@ -139,7 +139,7 @@ class ScanNetScene(FrameSource):
             raise ValueError(f'{self.pose_paths[index]}: a pose is a 4x4 matrix')
         return matrix if np.isfinite(matrix).all() else None
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Load frame ``index`` at the chosen resolution."""
         index = self._check_index(index)
         image, was_mono = read_rgb(self.color_paths[index])
@@ -164,6 +164,7 @@ class ScanNetScene(FrameSource):
             map_x, map_y = _remap_maps(target, small_k)
             image = cv2.remap(small, map_x, map_y, cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return Frame(image=image, intrinsics=self.intrinsics, stamp_ns=self.stamps_ns[index],
-                     world_T_camera=self.pose(index), depth=depth,
-                     name=f'{self.root.name}/{self.frame_ids[index]}', was_mono=was_mono)
+        return DatasetFrame(image=image, intrinsics=self.intrinsics,
+                            stamp_ns=self.stamps_ns[index], world_T_camera=self.pose(index),
+                            depth=depth, name=f'{self.root.name}/{self.frame_ids[index]}',
+                            was_mono=was_mono)

@@ -8,7 +8,7 @@ import torch
 from torch.utils.data import Dataset
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
-from tcsfm_ros.data.frames import Frame, FrameSource
+from tcsfm_ros.data.frames import DatasetFrame, FrameSource
 
 
 def aspect_crop_box(width: int, height: int, target_width: int,
@@ -129,7 +129,7 @@ class WindowDataset(Dataset):
         target = self.targets[index]
         return target + self.stride * np.arange(-(self.window // 2), self.window // 2 + 1)
 
-    def prepare(self, frame: Frame) -> Tuple[np.ndarray, Intrinsics, Optional[np.ndarray]]:
+    def prepare(self, frame: DatasetFrame) -> Tuple[np.ndarray, Intrinsics, Optional[np.ndarray]]:
         """Crop (optionally) and resize one frame: ``(image uint8 HxWx3, K, depth or None)``."""
         image, intrinsics, depth = frame.image, frame.intrinsics, frame.depth
         if self.prepared:

@@ -213,10 +213,10 @@ def track_sequence(model: ModelLike, frames: Union[Sequence, Iterable],
             checkpoint the config is :func:`evaluation_config` of its embedded one; with a
             ``(config, networks)`` pair it is ``config`` itself; the keyword arguments below
             then override it.
-        frames: a :class:`~tcsfm_ros.data.frames.FrameSource` or a sequence of ``Frame`` (each
-            with ``image``, ``intrinsics``, ``stamp_ns``), or a sequence / ``[N,H,W,3]`` array
-            of uint8 RGB images (``[H,W]`` mono8 works too, replicated by the tracker), which
-            then need ``intrinsics``.
+        frames: a :class:`~tcsfm_ros.data.frames.FrameSource` or a sequence of its
+            ``DatasetFrame`` (each with ``image``, ``intrinsics``, ``stamp_ns``), or a
+            sequence / ``[N,H,W,3]`` array of uint8 RGB images (``[H,W]`` mono8 works too,
+            replicated by the tracker), which then need ``intrinsics``.
         intrinsics: of the input images (pixels at the input size); overrides the frames' own.
         iterations: feedback passes at test time (``egomotion.iterations``); None: the config's.
         pft: ``False``/``'off'``, ``True``/``'per_frame'`` (the paper's test-time fine-tuning)

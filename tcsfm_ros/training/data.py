@@ -25,7 +25,7 @@ import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, DistributedSampler, Subset
 
 from tcsfm_ros.core.config import Config, ConfigError, WarpConventionName
-from tcsfm_ros.data.frames import Frame, FrameSource
+from tcsfm_ros.data.frames import DatasetFrame, FrameSource
 from tcsfm_ros.data.windows import WindowDataset
 from tcsfm_ros.training.config import DataSettings
 
@@ -48,13 +48,13 @@ class SyntheticSource(FrameSource):
         self.sequence = SyntheticSequence(self.seed, SyntheticConfig(
             frames=frames, width=width, height=height, moving_objects=moving_objects,
             tall_vehicle_share=tall_vehicle_share, **(ranges or {})))
-        self._cache: Dict[int, Frame] = {}
+        self._cache: Dict[int, DatasetFrame] = {}
 
     def __len__(self) -> int:
         """Return the number of frames."""
         return len(self.sequence)
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         """Render (or recall) frame ``index``."""
         index = self._check_index(index)
         if index not in self._cache:
@@ -78,7 +78,7 @@ class _FirstFrames(FrameSource):
     def __len__(self) -> int:
         return self.count
 
-    def frame(self, index: int) -> Frame:
+    def frame(self, index: int) -> DatasetFrame:
         return self.source.frame(self._check_index(index))
 
     def __repr__(self) -> str:

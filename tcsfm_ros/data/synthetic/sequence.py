@@ -151,16 +151,17 @@ class SyntheticFrame:
     stopping: bool
 
     def as_frame(self):
-        """Return the frame as the datasets' :class:`tcsfm_ros.data.frames.Frame`.
+        """Return the frame as the datasets' :class:`tcsfm_ros.data.frames.DatasetFrame`.
 
         The depth there follows the datasets' convention (0 = no measurement), so the sky
         becomes 0; the moving-object mask has no place there and is dropped.
         """
-        from tcsfm_ros.data.frames import Frame
-        return Frame(image=self.image, intrinsics=self.intrinsics,
-                     stamp_ns=int(round(self.stamp * 1e9)), world_T_camera=self.world_T_camera,
-                     depth=np.where(self.sky, 0.0, self.depth).astype(np.float32),
-                     name=f'{self.index:06d}')
+        from tcsfm_ros.data.frames import DatasetFrame
+        return DatasetFrame(image=self.image, intrinsics=self.intrinsics,
+                            stamp_ns=int(round(self.stamp * 1e9)),
+                            world_T_camera=self.world_T_camera,
+                            depth=np.where(self.sky, 0.0, self.depth).astype(np.float32),
+                            name=f'{self.index:06d}')
 
 
 @dataclass(frozen=True)
@@ -332,7 +333,7 @@ class SyntheticSequence:
             yield self.render(index)
 
     def frames(self) -> Iterator:
-        """Yield the frames as the datasets' :class:`tcsfm_ros.data.frames.Frame` (streaming).
+        """Yield the frames as the datasets' :class:`tcsfm_ros.data.frames.DatasetFrame` (streaming).
 
         For a bag, :mod:`tcsfm_ros.data.synthetic.bag` streams them to ``write_bag`` instead.
         """
