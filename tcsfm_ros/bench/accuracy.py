@@ -76,25 +76,22 @@ def odometry_row(evaluate, gt, estimate, seconds: float, extra=None) -> Dict[str
     return row
 
 
-def accuracy_section(quick: bool, threads: int, model_path: Optional[str],
-                     data_dir) -> Dict[str, object]:
+def accuracy_section(quick: bool, model_path: Optional[str], data_dir) -> Dict[str, object]:
     """Track the KITTI excerpts and held-out routes with the model and the baselines.
 
     Modes of the model: its trained passes at test time (4), 1 pass, and 4 passes + PFT
     (per frame, the paper's 20 epochs) on the frames that fit the time budget. Baselines on
     the same frames: zero motion, constant velocity (the ground-truth motion of the first
     pair: an oracle start) and ORB VO scaled by the same camera height (1.65 m). ``data_dir``:
-    the folder holding ``kitti_odometry/`` (:func:`kitti_root`).
+    the folder holding ``kitti_odometry/`` (:func:`kitti_root`). torch's pools are as
+    :func:`~tcsfm_ros.bench.run.run_bench` sized them (``threads``).
     """
-    import torch
-
     from tcsfm_ros.evaluation import baselines
     from tcsfm_ros.shipped_model import find_shipped_model
     try:
         from tcsfm_ros.evaluation.runner import evaluate_odometry, track_sequence
     except ImportError as error:
         return {'skipped': f'tcsfm_ros.evaluation.runner is not importable ({error})'}
-    torch.set_num_threads(threads)
     path = Path(model_path) if model_path else find_shipped_model()
     if path is None or not Path(path).is_file():
         return {'skipped': f'no model: {model_path or "the shipped model is not committed yet"}'}

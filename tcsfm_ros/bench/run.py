@@ -96,14 +96,14 @@ def run_bench(settings: BenchSettings, replay_command: Optional[ReplayCommand] =
     from tcsfm_ros.core.device import select_device
     settings.check()
     device = select_device(settings.device)
-    torch.set_num_threads(settings.threads)
+    torch.set_num_threads(settings.threads)  # once, for every section run in this process
     results = {'command': settings.command, 'quick': settings.quick,
                'threads': settings.threads, 'conditions_before': _conditions(),
                'targets': TARGETS, 'paper_ms_titan_v': PAPER_MS}
     started = time.perf_counter()
     if 'speed' in settings.sections:
         print('speed ...', flush=True)
-        results['speed'] = speed_section(device, settings.quick, settings.threads)
+        results['speed'] = speed_section(device, settings.quick)
     if 'backends' in settings.sections:
         print('backends ...', flush=True)
         results['backends'] = backends_section(device, settings.quick, settings.threads)
@@ -120,8 +120,7 @@ def run_bench(settings: BenchSettings, replay_command: Optional[ReplayCommand] =
         results['node'] = node_section(settings.quick, settings.threads, node_driver)
     if 'accuracy' in settings.sections:
         print('accuracy ...', flush=True)
-        results['accuracy'] = accuracy_section(settings.quick, settings.threads,
-                                               settings.model, settings.data)
+        results['accuracy'] = accuracy_section(settings.quick, settings.model, settings.data)
     results['conditions_after'] = _conditions()
     results['wall_s'] = time.perf_counter() - started
     results['verdicts'] = verdicts(results)

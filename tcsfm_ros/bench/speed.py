@@ -140,12 +140,14 @@ def derived(speed: Dict[str, object], reference: Dict[str, float]) -> Dict[str, 
     return out
 
 
-def speed_section(device, quick: bool, threads: int) -> Dict[str, object]:
-    """Run the ``speed`` section on ``device`` (the full architecture and the shipped one)."""
+def speed_section(device, quick: bool) -> Dict[str, object]:
+    """Run the ``speed`` section on ``device`` (the full architecture and the shipped one).
+
+    With torch's pools as :func:`~tcsfm_ros.bench.run.run_bench` sized them (``threads``).
+    """
     import torch
 
     from tcsfm_ros.core.config import ModelConfig
-    torch.set_num_threads(threads)
     if quick:
         reps, pft_reps, pft_epochs, frames = 3, 2, 2, 3
         configs = [('tiny (quick test)', ModelConfig(image_height=64, image_width=192,
