@@ -54,7 +54,7 @@ def inner(spec_path: str) -> int:
     from sensor_msgs.msg import CameraInfo, Image
 
     from tcsfm_ros.bench.timing import texture_frames
-    from tcsfm_ros.ros.bench_node import _messages
+    from tcsfm_ros.ros.bench_node import camera_messages
     from tcsfm_ros.bench.node import node_camera, NODE_IMAGE_SIZE
     from tcsfm_ros.ros.spinning import Spinner
     spec = json.loads(Path(spec_path).read_text())
@@ -86,7 +86,8 @@ def inner(spec_path: str) -> int:
     def run_camera():  # a camera that runs before, during and after the node's start
         start = time.monotonic()
         while not stop.is_set():
-            image, info = _messages(frames[published[0] % len(frames)], time.time_ns(), camera)
+            image, info = camera_messages(frames[published[0] % len(frames)], time.time_ns(),
+                                          camera)
             info_pub.publish(info)
             image_pub.publish(image)
             published[0] += 1

@@ -363,7 +363,10 @@ def test_the_private_rule_finds_each_kind_of_borrowing(tmp_path):
 
 
 def test_no_module_uses_a_private_name_of_another():
-    offences = private_uses(package_modules())
+    # The benchmark scripts of benchmarks/ are users of the package too.
+    scripts = {f'benchmarks.{path.stem}': path
+               for path in sorted((REPO_ROOT / 'benchmarks').glob('*.py'))}
+    offences = private_uses({**package_modules(), **scripts})
     assert not offences, ('private names used across modules of tcsfm_ros/ (make them '
                           'public, or give the module a public seam):\n' + '\n'.join(offences))
 

@@ -32,7 +32,7 @@ NODE_DOMAIN_ID = 93
 PACKAGE_PARENT = Path(__file__).resolve().parents[2]
 
 
-def _messages(image, stamp: int, camera):
+def camera_messages(image, stamp: int, camera):
     """Return the ``(Image, CameraInfo)`` of a uint8 RGB frame ``[H,W,3]`` stamped ``stamp`` ns."""
     from sensor_msgs.msg import CameraInfo, Image
     height, width = image.shape[:2]
@@ -92,7 +92,7 @@ def harness(spec_path) -> int:
 
     def publish(image):
         stamp = time.time_ns()
-        image_msg, info_msg = _messages(image, stamp, camera)
+        image_msg, info_msg = camera_messages(image, stamp, camera)
         info_pub.publish(info_msg)
         image_pub.publish(image_msg)
         handed[stamp] = time.time_ns()
