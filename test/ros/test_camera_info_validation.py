@@ -122,7 +122,8 @@ class Harness:
         try:
             _until(lambda: self.image_pub.get_subscription_count() and
                    self.info_pub.get_subscription_count() and
-                   self.node._odom_pub.get_subscription_count(), 10, 'discovery')
+                   self.node.count_subscribers(self.node.resolve_topic_name('odom')), 10,
+                   'discovery')
         except AssertionError:
             self.close()
             raise

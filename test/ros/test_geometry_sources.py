@@ -179,34 +179,35 @@ def test_the_node_with_geometry_reports_its_sources_over_dds(inputs):
     result = replay(bag, folder / 'replay', model=checkpoint, device='cpu', progress=False,
                     preview_every=0, video=False, overrides=GEOMETRY)
     records = result.tracked
+    sources = [r.sources for r in records]
     assert len(recorder.odometry) == len(records) == FRAMES
-    assert [r.rotation_source for r in records].count('geometry') >= FRAMES - 2
+    assert [s.rotation_source for s in sources].count('geometry') >= FRAMES - 2
 
     values = next(v for v in recorder.diagnostics if v.get('processed') == str(FRAMES))
     assert set(SOURCE_KEYS) <= set(values)
-    last = records[-1]  # the last frame's sources, as the replay's
+    last = sources[-1]  # the last frame's sources, as the replay's
     assert (values['rotation_source'], values['direction_source'], values['step_source'],
             values['geometry_fallback'], values['geometry_inliers']) == (
         last.rotation_source, last.direction_source, last.step_source,
         last.geometry_fallback or 'none', str(last.geometry_inliers))
-    summary = sources_summary(records)  # every frame's, counted since start
+    summary = sources_summary(sources)  # every frame's, counted since start
     for key in COUNT_KEYS.values():
         assert json.loads(values[key]) == summary[key], key
     assert json.loads(values['rotation_sources']).get('geometry', 0) >= FRAMES - 2
 
     # The Odometry's covariance is the replay's of the same frame: from its sources.
-    for msg, record in zip(recorder.odometry, records):
+    for msg, record, source in zip(recorder.odometry, records, sources):
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == \
             record.stamp_ns
         expected, _ = pose_covariance(
-            record.quality, LOST_QUALITY, record.rotation_source, record.direction_source,
-            record.step_source, record.geometry_fallback, record.geometry_inliers,
-            record.geometry_parallax_px)
+            record.quality, LOST_QUALITY, source.rotation_source, source.direction_source,
+            source.step_source, source.geometry_fallback, source.geometry_inliers,
+            source.geometry_parallax_px)
         covariance = np.array(msg.pose.covariance)
         assert np.isfinite(covariance).all() and np.all(np.diag(covariance.reshape(6, 6)) > 0)
         np.testing.assert_allclose(covariance, expected, rtol=1e-4)
     # ... which differs from the network-only covariance of the same residual there.
-    index = next(i for i, r in enumerate(records) if r.rotation_source == 'geometry')
+    index = next(i for i, s in enumerate(sources) if s.rotation_source == 'geometry')
     network, _ = pose_covariance(records[index].quality, LOST_QUALITY)
     assert not np.allclose(np.array(recorder.odometry[index].pose.covariance), network,
                            rtol=1e-3)

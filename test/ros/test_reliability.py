@@ -162,8 +162,9 @@ class Harness:
         try:
             _until(lambda: image_pub.get_subscription_count() and
                    self.info_pub.get_subscription_count() and
-                   self.node._odom_pub.get_subscription_count() and
-                   self.node._path_pub.get_subscription_count(), 10, 'discovery')
+                   self.node.count_subscribers(self.node.resolve_topic_name('odom')) and
+                   self.node.count_subscribers(self.node.resolve_topic_name('path')), 10,
+                   'discovery')
         except AssertionError:
             self.close()
             raise

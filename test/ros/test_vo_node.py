@@ -424,9 +424,9 @@ def test_a_frame_is_published_with_the_camera_it_was_captured_with():
         image = _image_msg(frames[0], 1_000_000_000)
         image_pub.publish(image)
         deadline = time.monotonic() + 10  # the frame is in the worker (a 1 s depth network)
-        while node._frames.busy_since is None and time.monotonic() < deadline:
+        while node.worker.busy_since is None and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert node._frames.busy_since is not None, 'the frame never reached the worker'
+        assert node.worker.busy_since is not None, 'the frame never reached the worker'
         info_pub.publish(new)
         image_pub.publish(_image_msg(frames[1], 1_100_000_000))
         deadline = time.monotonic() + 30
