@@ -10,6 +10,7 @@ about one round of three here; the node and the demo's recorder now stop as Spin
 """
 
 import gc
+import threading
 import time
 
 import pytest
@@ -119,3 +120,38 @@ def test_vo_node_takes_its_executor_parameter_and_refuses_an_unknown_one():
                    context=context, parameter_overrides=[Parameter('executor', value='fast')])
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_the_worker_tracks_its_queue_then_finishes_before_it_stops():
+    # vo_node's shutdown: the queued frames, then on_stop (pipeline.finish()), then exit.
+    calls, release = [], threading.Event()
+
+    def process(item):
+        release.wait(10)
+        calls.append(item)
+
+    worker = spinning.FrameWorker(process, lambda item, error: calls.append(error),
+                                  lambda: None, on_stop=lambda: calls.append('finish')).start()
+    for item in range(3):
+        worker.put(item)
+    release.set()
+    assert worker.stop(10) and not worker.abandoned
+    assert calls == [0, 1, 2, 'finish']
+    assert worker.stop(10)  # again: nothing more
+
+
+def test_a_worker_still_busy_after_the_wait_is_abandoned():
+    release, calls = threading.Event(), []
+    worker = spinning.FrameWorker(lambda item: (release.wait(10), calls.append(item)),
+                                  lambda item, error: None, lambda: None,
+                                  on_stop=lambda: calls.append('finish')).start()
+    worker.put(0)
+    worker.put(1)
+    deadline = time.monotonic() + 5
+    while worker.busy_since is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not worker.stop(0.2) and worker.abandoned
+    release.set()
+    worker.thread.join(10)
+    # The item in hand ends; the rest and on_stop are abandoned with it.
+    assert calls == [0] and not worker.thread.is_alive()
