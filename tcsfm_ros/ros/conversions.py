@@ -77,7 +77,7 @@ def odometry_message(header, child_frame: str, odom_T_base: np.ndarray,
 
     ``covariance`` (36, row-major 6x6) goes to the pose and the twist; ``linear`` (m/s) and
     ``angular`` (rad/s) are the base's twist in the base frame
-    (:class:`tcsfm_ros.pipeline.Output`). ``into``: a message to overwrite instead of building
+    (:class:`tcsfm_ros.pipeline.Frame`). ``into``: a message to overwrite instead of building
     one (every field is set; a publisher copies a message when it publishes, so one message
     can be reused: constructing an Odometry's nested messages costs more than filling them).
     """
