@@ -12,7 +12,7 @@ keys:
 * :data:`SOURCE_FIELDS` -> :data:`COUNT_KEYS`: ``rotation_source`` is counted as
   ``rotation_sources`` (``{'geometry': 40, 'network': 2}``), and so on;
 * an empty value is not counted (``geometry_fallback`` is '' when the geometry was used or is
-  off; a record that never had the fields, e.g. ``tcsfm demo``'s, has '' everywhere);
+  off; a missing record, e.g. the sources of a ``tcsfm demo`` frame, None, reads '' everywhere);
 * the median inliers are over the frames whose essential matrix was estimated
   (:func:`estimated_essential`).
 """
@@ -34,7 +34,7 @@ _BEFORE_ESSENTIAL = ('first_frame', 'few_corners')
 def frame_sources(frame: Any) -> Dict[str, str]:
     """Return ``{field: value}`` of :data:`SOURCE_FIELDS` of an Estimate-like ``frame``.
 
-    A missing attribute reads as ''.
+    A missing attribute (or ``frame`` None) reads as ''.
     """
     return {name: str(getattr(frame, name, '') or '') for name in SOURCE_FIELDS}
 
@@ -51,7 +51,8 @@ def count_values(values: Iterable[str]) -> Dict[str, int]:
 def source_counts(frames: Iterable[Any]) -> Dict[str, Dict[str, int]]:
     """Return ``{count key: {value: frames}}`` for every field of :data:`SOURCE_FIELDS`.
 
-    ``frames`` are Estimate-like objects (an Estimate, a replay ``FrameRecord``).
+    ``frames`` are :class:`~tcsfm_ros.core.hybrid.MotionSources` (an Estimate, a replay
+    ``FrameRecord``'s ``sources``).
     """
     frames = list(frames)
     return {COUNT_KEYS[name]: count_values(str(getattr(f, name, '') or '') for f in frames)
