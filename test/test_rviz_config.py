@@ -12,14 +12,18 @@ from tcsfm_ros.ros.params import NodeParameters
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RVIZ = os.path.join(REPO_ROOT, 'config', 'vo.rviz')
 VO_NODE = os.path.join(REPO_ROOT, 'tcsfm_ros', 'ros', 'vo_node.py')
+# The node's subscriptions are in vo_node.py, its per-frame publishers beside it.
+NODE_SOURCES = (VO_NODE, os.path.join(REPO_ROOT, 'tcsfm_ros', 'ros', 'publishing.py'))
 
 
 def node_topics():
     """Return ``{(message type, topic)}`` of vo_node's publishers and subscriptions (source)."""
-    with open(VO_NODE, encoding='utf-8') as source:
-        tree = ast.parse(source.read())
+    trees = []
+    for path in NODE_SOURCES:
+        with open(path, encoding='utf-8') as source:
+            trees.append(ast.parse(source.read()))
     found = set()
-    for node in ast.walk(tree):
+    for node in (node for tree in trees for node in ast.walk(tree)):
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
                 node.func.attr in ('create_publisher', 'create_subscription'):
             kind, topic = node.args[0], node.args[1]
