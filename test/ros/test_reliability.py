@@ -39,8 +39,9 @@ from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
 from tcsfm_ros.core.geometry.camera import Intrinsics  # noqa: E402
 from tcsfm_ros.data.bags import BagWriter  # noqa: E402
 from tcsfm_ros.replay import replay  # noqa: E402
+from tcsfm_ros.ros.diagnostics import PROBLEM_LOG_PERIOD_S  # noqa: E402
 from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
-from tcsfm_ros.ros.vo_node import PROBLEM_LOG_PERIOD_S, VoNode  # noqa: E402
+from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from waiting import until as _until  # noqa: E402,I100
