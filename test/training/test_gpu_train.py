@@ -22,8 +22,18 @@ def test_the_smoke_run_trains_both_stages_and_evaluates_them(tmp_path):
     out = tmp_path / 'gpu'
     env = dict(os.environ, PYTHON=sys.executable, TCSFM_SHARED_DIR=str(shared_dir()),
                OMP_NUM_THREADS='1')
-    run = subprocess.run(['sh', str(SCRIPT), '--smoke', str(out)], env=env,
-                         capture_output=True, text=True, timeout=900)
+    # Without --smoke it needs a GPU and says so in one line (checked below). That run stops
+    # before it writes anything, so it runs beside the smoke run, on the other core.
+    bare = None
+    if not torch.cuda.is_available():
+        bare = subprocess.Popen(['sh', str(SCRIPT), str(tmp_path / 'gpu_full')], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        run = subprocess.run(['sh', str(SCRIPT), '--smoke', str(out)], env=env,
+                             capture_output=True, text=True, timeout=900)
+    finally:
+        if bare is not None:
+            _, bare_stderr = bare.communicate(timeout=60)
     assert run.returncode == 0, run.stderr + run.stdout
     assert 'gpu_train.sh: done in' in run.stdout
     # The real-frame stage started from the synthetic stage's weights and read both bags.
@@ -40,8 +50,6 @@ def test_the_smoke_run_trains_both_stages_and_evaluates_them(tmp_path):
         assert '2/2' in figures['kitti']['full']['rows']
     summary = (out / 'summary.md').read_text()
     assert '| total |' in summary and 'device cpu' in summary
-    # Without --smoke it needs a GPU and says so in one line.
-    if not torch.cuda.is_available():
-        bare = subprocess.run(['sh', str(SCRIPT), str(tmp_path / 'gpu_full')], env=env,
-                              capture_output=True, text=True, timeout=60)
-        assert bare.returncode == 2 and 'no CUDA device' in bare.stderr
+    if bare is not None:
+        assert bare.returncode == 2 and 'no CUDA device' in bare_stderr, bare_stderr
+        assert not (tmp_path / 'gpu_full').exists()
