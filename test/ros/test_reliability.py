@@ -347,11 +347,25 @@ def _lines(harness, since, text):
     return [entry for entry in harness.logs[since:] if text in entry[1]]
 
 
-def _logged_lines(harness, since, text):
-    """Wait for a line with ``text`` (/rosout is asynchronous), then for any duplicate."""
+#: How long after the first line of a kind was seen any duplicate would have arrived.
+DUPLICATE_GRACE_S = 0.5
+
+
+def _first_line(harness, since, text) -> float:
+    """Wait for a line with ``text`` (/rosout is asynchronous); return when it was seen."""
     _until(lambda: _lines(harness, since, text), 20, f'a log line with {text!r}')
-    time.sleep(0.5)
+    return time.monotonic()
+
+
+def _lines_once_settled(harness, since, text, seen: float):
+    """Return the lines with ``text`` once :data:`DUPLICATE_GRACE_S` passed since ``seen``."""
+    time.sleep(max(0.0, seen + DUPLICATE_GRACE_S - time.monotonic()))
     return _lines(harness, since, text)
+
+
+def _logged_lines(harness, since, text):
+    """Wait for a line with ``text``, then for any duplicate."""
+    return _lines_once_settled(harness, since, text, _first_line(harness, since, text))
 
 
 @pytest.mark.parametrize('send,log_text,level,diag_text,counter',
@@ -370,16 +384,17 @@ def test_bad_input_one_line_a_status_and_good_frames_go_on(bad_input_node, send,
     status = h.diagnostic(diagnostics, lambda d: diag_text in d[1], what=repr(diag_text))
     assert status[0] == level, status
     assert log_text in status[2]['last_problem']
-    lines = _logged_lines(h, logs, log_text)
-    assert len(lines) == 1, f'{len(lines)} log lines for {log_text!r}: {lines}'
-    assert lines[0][0] == LOG_WARN
+    seen = _first_line(h, logs, log_text)
     assert all(finite for _, finite, _ in h.odometry), 'a non-finite Odometry was published'
     assert h.node.worker.thread.is_alive()
-    # Good frames alone bring the status back to OK.
+    # Good frames alone bring the status back to OK (meanwhile any duplicate line arrives).
     for _ in range(3):
         h.odometry_for(h.send_good())
     since = len(h.diagnostics)
     h.diagnostic(since, lambda d: d[1] in RUNNING, what='no problem reported again')
+    lines = _lines_once_settled(h, logs, log_text, seen)
+    assert len(lines) == 1, f'{len(lines)} log lines for {log_text!r}: {lines}'
+    assert lines[0][0] == LOG_WARN
 
 
 def test_frames_wait_for_camera_info_then_all_go_through():
@@ -530,14 +545,15 @@ def test_faults_are_reported_never_published_and_tracking_goes_on(faulty_node, n
     assert status[1].startswith((diag_text, 'frames failed: ')), status
     if mode == 'oom':
         assert int(status[2]['out_of_memory']) >= 1
-    lines = _logged_lines(h, logs, log_text)
-    assert len(lines) == 1 and lines[0][0] == LOG_ERROR, h.logs[logs:]
-    h.logged_at[log_text] = lines[0][2]
+    seen = _first_line(h, logs, log_text)
     assert h.node.worker.thread.is_alive()
-    for _ in range(2):
+    for _ in range(2):  # meanwhile any duplicate line arrives
         h.odometry_for(h.send_good())
     since = len(h.diagnostics)
     h.diagnostic(since, lambda d: d[1] in RUNNING, what='no problem reported again')
+    lines = _lines_once_settled(h, logs, log_text, seen)
+    assert len(lines) == 1 and lines[0][0] == LOG_ERROR, h.logs[logs:]
+    h.logged_at[log_text] = lines[0][2]
 
 
 def test_a_stalled_worker_is_reported(faulty_node):
