@@ -586,32 +586,14 @@ def checkpoint(tmp_path_factory):
     return str(path)
 
 
-@pytest.mark.parametrize('content,expected', [
-    ('/**:\n  ros__parameters:\n    queue: {mode: [all\n', 'parameters file'),
-    ('/**:\n  ros__parameters:\n    - just\n    - a list\n', 'parameters file'),
-    ('/**:\n  ros__parameters:\n    egomotion:\n      iterations: many\n',
-     'egomotion.iterations'),
-    ('/**:\n  ros__parameters:\n    queue:\n      mode: sometimes\n', 'queue.mode'),
-], ids=['unclosed_yaml', 'not_a_mapping', 'wrong_type', 'bad_value'])
-def test_malformed_params_file_is_a_clear_startup_error(checkpoint, tmp_path, content,
-                                                        expected):
-    params = tmp_path / 'bad.yaml'
-    params.write_text(content)
-    process = subprocess.run([VO_NODE, '--ros-args', '--params-file', str(params), '-p',
-                              f'model_path:={checkpoint}'], capture_output=True, text=True,
-                             timeout=60)
-    assert process.returncode == 1, process.stdout + process.stderr
-    assert 'vo_node: cannot start' in process.stderr and expected in process.stderr, \
-        process.stderr
-    assert 'Traceback' not in process.stderr, process.stderr
-
-
-def test_missing_params_file_is_a_clear_startup_error(checkpoint, tmp_path):
-    missing = tmp_path / 'missing.yaml'
-    process = subprocess.run([VO_NODE, '--ros-args', '--params-file', str(missing)],
-                             capture_output=True, text=True, timeout=60)
-    assert process.returncode == 1
-    assert 'vo_node: cannot start' in process.stderr and 'Traceback' not in process.stderr
+#: case -> (parameters file, what the refusal must name)
+MALFORMED_PARAMS = {
+    'unclosed_yaml': ('/**:\n  ros__parameters:\n    queue: {mode: [all\n', 'parameters file'),
+    'not_a_mapping': ('/**:\n  ros__parameters:\n    - just\n    - a list\n', 'parameters file'),
+    'wrong_type': ('/**:\n  ros__parameters:\n    egomotion:\n      iterations: many\n',
+                   'egomotion.iterations'),
+    'bad_value': ('/**:\n  ros__parameters:\n    queue:\n      mode: sometimes\n', 'queue.mode'),
+}
 
 
 class _WritesMarker:
@@ -624,15 +606,66 @@ class _WritesMarker:
         return (open, (self.marker, 'w'))
 
 
-def test_node_refuses_a_malicious_checkpoint_without_running_it(tmp_path):
-    marker = tmp_path / 'marker'
-    path = tmp_path / 'evil.pt'
-    torch.save({'format': 'tcsfm_ros.checkpoint', 'payload': _WritesMarker(marker)}, path)
-    process = subprocess.run([VO_NODE, '--ros-args', '-p', f'model_path:={path}'],
-                             capture_output=True, text=True, timeout=60)
-    assert process.returncode == 1
-    assert str(path) in process.stderr and 'refused for safety' in process.stderr, \
-        process.stderr
+@pytest.fixture(scope='module')
+def refused_starts(checkpoint, tmp_path_factory):
+    """Start every ``vo_node`` the tests below expect to refuse to start, side by side.
+
+    Independent processes that stop at start-up: together they take about the time of the
+    slowest pair on two cores instead of the sum. Returns ``({case: (returncode, stdout,
+    stderr)}, the malicious checkpoint's marker path, that checkpoint's path)``.
+    """
+    folder = tmp_path_factory.mktemp('refused')
+    commands = {}
+    for case, (content, _) in MALFORMED_PARAMS.items():
+        params = folder / f'{case}.yaml'
+        params.write_text(content)
+        commands[case] = ['--params-file', str(params), '-p', f'model_path:={checkpoint}']
+    commands['missing_params_file'] = ['--params-file', str(folder / 'missing.yaml')]
+    marker, evil = folder / 'marker', folder / 'evil.pt'
+    torch.save({'format': 'tcsfm_ros.checkpoint', 'payload': _WritesMarker(marker)}, evil)
+    commands['malicious_checkpoint'] = ['-p', f'model_path:={evil}']
+    processes = {}
+    ends = {}
+    try:
+        for case, arguments in commands.items():
+            processes[case] = subprocess.Popen([VO_NODE, '--ros-args', *arguments],
+                                               stdout=subprocess.PIPE,
+                                               stderr=subprocess.PIPE, text=True)
+        for case, process in processes.items():
+            try:
+                stdout, stderr = process.communicate(timeout=60)
+            except subprocess.TimeoutExpired:  # it did not refuse: that case's test fails
+                process.kill()
+                stdout, stderr = process.communicate()
+            ends[case] = (process.returncode, stdout, stderr)
+    finally:
+        for process in processes.values():
+            if process.poll() is None:
+                process.kill()
+                process.communicate()
+    return ends, marker, evil
+
+
+@pytest.mark.parametrize('case', list(MALFORMED_PARAMS))
+def test_malformed_params_file_is_a_clear_startup_error(refused_starts, case):
+    returncode, stdout, stderr = refused_starts[0][case]
+    expected = MALFORMED_PARAMS[case][1]
+    assert returncode == 1, stdout + stderr
+    assert 'vo_node: cannot start' in stderr and expected in stderr, stderr
+    assert 'Traceback' not in stderr, stderr
+
+
+def test_missing_params_file_is_a_clear_startup_error(refused_starts):
+    returncode, _, stderr = refused_starts[0]['missing_params_file']
+    assert returncode == 1
+    assert 'vo_node: cannot start' in stderr and 'Traceback' not in stderr
+
+
+def test_node_refuses_a_malicious_checkpoint_without_running_it(refused_starts):
+    ends, marker, path = refused_starts
+    returncode, _, stderr = ends['malicious_checkpoint']
+    assert returncode == 1
+    assert str(path) in stderr and 'refused for safety' in stderr, stderr
     assert not marker.exists(), 'loading the checkpoint ran its payload'
 
 
