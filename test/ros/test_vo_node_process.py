@@ -67,17 +67,48 @@ def test_params_file_and_overrides_reach_the_core_config(checkpoint, tmp_path):
             process.kill()
 
 
-@pytest.mark.parametrize('argument,name', [('egomotion.iterations:=0', 'egomotion.iterations'),
-                                           ('scale.mode:=guess', 'scale.mode'),
-                                           ('model_path:=/nonexistent/model.pt', 'model.pt')])
-def test_invalid_values_stop_the_node_naming_the_parameter(checkpoint, argument, name):
-    arguments = ['-p', argument]
-    if not argument.startswith('model_path'):
-        arguments += ['-p', f'model_path:={checkpoint}']
-    process = subprocess.run([VO_NODE, '--ros-args', *arguments], capture_output=True,
-                             text=True, timeout=60)
-    assert process.returncode == 1
-    assert name in process.stderr, process.stderr
+#: (parameter override, what the refusal must name)
+INVALID = [('egomotion.iterations:=0', 'egomotion.iterations'),
+           ('scale.mode:=guess', 'scale.mode'),
+           ('model_path:=/nonexistent/model.pt', 'model.pt')]
+
+
+@pytest.fixture(scope='module')
+def refused(checkpoint):
+    """Start the nodes of :data:`INVALID` side by side; return ``{argument: (status, stderr)}``.
+
+    Independent processes that stop at start-up: together they take about the time of the
+    slowest pair on two cores instead of the sum.
+    """
+    processes, ends = {}, {}
+    try:
+        for argument, _ in INVALID:
+            arguments = ['-p', argument]
+            if not argument.startswith('model_path'):
+                arguments += ['-p', f'model_path:={checkpoint}']
+            processes[argument] = subprocess.Popen(
+                [VO_NODE, '--ros-args', *arguments], stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True)
+        for argument, process in processes.items():
+            try:
+                _, stderr = process.communicate(timeout=60)
+            except subprocess.TimeoutExpired:  # it did not refuse: that case's test fails
+                process.kill()
+                _, stderr = process.communicate()
+            ends[argument] = (process.returncode, stderr)
+    finally:
+        for process in processes.values():
+            if process.poll() is None:
+                process.kill()
+                process.communicate()
+    return ends
+
+
+@pytest.mark.parametrize('argument,name', INVALID)
+def test_invalid_values_stop_the_node_naming_the_parameter(refused, argument, name):
+    returncode, stderr = refused[argument]
+    assert returncode == 1
+    assert name in stderr, stderr
 
 
 def test_an_undeclared_parameter_is_a_warning_naming_the_nearest_declared_one(checkpoint):
