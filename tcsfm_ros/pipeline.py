@@ -36,12 +36,11 @@ from typing import Any, Callable, Deque, Optional, Tuple
 
 import cv2
 import numpy as np
-import torch
 
 from tcsfm_ros.camera.images import decode_image, mono16_to_mono8
 from tcsfm_ros.camera.undistort import camera_key, CameraCache, Undistorter  # noqa: F401
-from tcsfm_ros.core.geometry import se3
 from tcsfm_ros.core.geometry.camera import Intrinsics
+from tcsfm_ros.core.geometry.rotations import matrix_to_rotation_vector
 from tcsfm_ros.core.session import (COVARIANCE_FIELDS, FAILED, LOST_QUALITY, NON_FINITE,
                                     PENDING, pose_covariance, REJECTED, SessionFrame, SKIPPED,
                                     TRACKED, TrackingSession)
@@ -57,13 +56,13 @@ def twist(previous: Optional[np.ndarray], current: np.ndarray,
 
     The motion ``inv(previous) @ current`` (both ``[4,4]`` odom_T_base) over ``dt_s``; zeros
     without a previous pose or with ``dt_s <= 0`` (the first frame after a (re)start). The
-    rotation vector is :func:`~tcsfm_ros.core.geometry.se3.so3_log`'s.
+    rotation vector is :func:`~tcsfm_ros.core.geometry.rotations.matrix_to_rotation_vector`'s.
     """
     if previous is None or dt_s <= 0:
         return np.zeros(3), np.zeros(3)
     # inv(previous) @ current of rigid transforms, without a general 4x4 inverse
     previous_R_world = previous[:3, :3].T
-    rotation_vector = se3.so3_log(torch.from_numpy(previous_R_world @ current[:3, :3])).numpy()
+    rotation_vector = matrix_to_rotation_vector(previous_R_world @ current[:3, :3])
     translation = previous_R_world @ (current[:3, 3] - previous[:3, 3])
     return translation / dt_s, rotation_vector / dt_s
 

@@ -14,6 +14,8 @@ from typing import Iterator, Tuple
 import cv2
 import numpy as np
 
+from tcsfm_ros.core.geometry.rotations import rotation_vector_to_matrix
+
 
 def derotated_motion_px(previous_px: np.ndarray, current_px: np.ndarray, k: np.ndarray,
                         camera_R_previous: np.ndarray) -> np.ndarray:
@@ -65,7 +67,7 @@ def refine_two_view(rotation: np.ndarray, direction: np.ndarray, previous_n: np.
                                      huber_px * (magnitude - 0.5 * huber_px))))
 
     def moved(params, r0, t0):
-        increment, _ = cv2.Rodrigues(params[:3].reshape(3, 1))
+        increment = rotation_vector_to_matrix(params[:3])
         basis = np.linalg.svd(t0.reshape(1, 3))[2][1:]  # two tangent directions of t0
         t = t0 + basis.T @ params[3:]
         return increment @ r0, t / np.linalg.norm(t)

@@ -1,6 +1,8 @@
-"""Rotation matrix <-> quaternion and pose <-> 4x4 matrix conversions (numpy, float64).
+"""Rotation matrix <-> quaternion / rotation vector and pose <-> 4x4 matrix (numpy, float64).
 
-The only matrix/quaternion conversions of the package; every layer imports them from here.
+The only matrix/quaternion and, on numpy arrays, matrix/rotation-vector conversions of the
+package; every layer imports them from here (the differentiable torch maps of tensors are
+:func:`~tcsfm_ros.core.geometry.se3.so3_exp` / :func:`~tcsfm_ros.core.geometry.se3.so3_log`).
 
 Conventions (the ROS ``geometry_msgs/Quaternion`` and TUM order):
 
@@ -15,6 +17,7 @@ Conventions (the ROS ``geometry_msgs/Quaternion`` and TUM order):
 import math
 from typing import Tuple
 
+import cv2
 import numpy as np
 
 
@@ -155,3 +158,25 @@ def matrix_to_pose(matrix) -> Tuple[np.ndarray, np.ndarray]:
     if m.shape != (4, 4):
         raise ValueError(f'a pose matrix is 4x4, got shape {m.shape}')
     return m[:3, 3].copy(), matrix_to_quaternion(m[:3, :3])
+
+
+def matrix_to_rotation_vector(rotation) -> np.ndarray:
+    """Return the rotation vector ``[3]`` (axis times angle, rad) of one ``[3,3]`` rotation.
+
+    OpenCV's Rodrigues (it re-orthonormalises the matrix by SVD first, so the slightly
+    non-orthonormal product of many float64 rotations maps to the nearest rotation's vector).
+    """
+    m = np.asarray(rotation, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f'a rotation matrix is 3x3, got shape {m.shape}')
+    vector, _ = cv2.Rodrigues(m)
+    return vector.reshape(3)
+
+
+def rotation_vector_to_matrix(vector) -> np.ndarray:
+    """Return the ``[3,3]`` float64 rotation of a rotation vector ``[3]`` (rad; OpenCV's)."""
+    v = np.asarray(vector, dtype=np.float64)
+    if v.size != 3:
+        raise ValueError(f'a rotation vector has 3 values, got shape {v.shape}')
+    matrix, _ = cv2.Rodrigues(v.reshape(3, 1))
+    return matrix

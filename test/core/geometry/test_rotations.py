@@ -1,10 +1,12 @@
-"""Known-answer tests of the rotation matrix <-> quaternion conversions."""
+"""Known-answer tests of the rotation matrix <-> quaternion / rotation-vector conversions."""
 
 import math
 
 import numpy as np
 import pytest
+import torch
 
+from tcsfm_ros.core.geometry import rotations, se3
 from tcsfm_ros.core.geometry.rotations import (matrix_to_pose, matrix_to_quaternion,
                                                pose_to_matrix, quaternion_to_matrix, slerp)
 
@@ -130,3 +132,24 @@ def test_slerp_known_answers():
     q = slerp(identity, _about_z(1e-3), 0.5)
     assert abs(np.linalg.norm(q) - 1.0) < 1e-15
     np.testing.assert_allclose(q, _about_z(0.5e-3), atol=1e-12)
+
+
+def test_rotation_vector_known_answers_and_the_torch_log_map():
+    quarter_z = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(rotations.matrix_to_rotation_vector(quarter_z),
+                               [0.0, 0.0, math.pi / 2], atol=1e-15)
+    np.testing.assert_allclose(rotations.rotation_vector_to_matrix([0.0, 0.0, math.pi / 2]),
+                               quarter_z, atol=1e-15)
+    np.testing.assert_array_equal(rotations.matrix_to_rotation_vector(np.eye(3)), np.zeros(3))
+    rng = np.random.default_rng(3)
+    for vector in rng.normal(scale=0.8, size=(20, 3)):
+        matrix = rotations.rotation_vector_to_matrix(vector)
+        np.testing.assert_allclose(rotations.matrix_to_rotation_vector(matrix), vector,
+                                   atol=1e-12)
+        # the same map as core's differentiable one on tensors
+        np.testing.assert_allclose(se3.so3_log(torch.from_numpy(matrix)).numpy(), vector,
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match='3x3'):
+        rotations.matrix_to_rotation_vector(np.eye(4))
+    with pytest.raises(ValueError, match='3 values'):
+        rotations.rotation_vector_to_matrix([1.0, 2.0])
