@@ -169,9 +169,7 @@ def contention_section(quick: bool, threads: int, bag: Optional[str],
 
 
 def contention_tables(section) -> List[str]:
-    """Return the markdown of the section."""
-    if 'skipped' in section:
-        return [f'Not run: {section["skipped"]}']
+    """Return the markdown of the section (one that was run: the report says why one was not)."""
     lines = [f'`tcsfm replay {section["bag"]}` as its own process, {section["threads"]} '
              f'threads, {section["trials"]} trial(s) per situation on {section["cores"]} '
              f'cores; slowdown = wall time / the median alone; trajectory difference against '

@@ -21,9 +21,17 @@ TARGETS = {'model_flop_rate_fraction_min': 0.5, 'four_over_one_max': 1.4,
            'contention_trajectory_difference_m_max': 1e-6}
 
 
+def _section_lines(section, tables) -> List[str]:
+    """Return ``tables(section)``, or the one line saying why the section was not run.
+
+    A section that was skipped is ``{'skipped': why}`` (every section's runner says so).
+    """
+    if 'skipped' in section:
+        return [f'Not run: {section["skipped"]}']
+    return tables(section)
+
+
 def _accuracy_tables(accuracy) -> List[str]:
-    if 'skipped' in accuracy:
-        return [f'Not run: {accuracy["skipped"]}']
     lines = [f'Model `{accuracy["model"]}` ({accuracy["model_config"]}); '
              f'{accuracy["protocol"]}. Scale: {accuracy["scale"]}. PFT: '
              f'{accuracy["pft"]["epochs"]} epochs per frame on the first '
@@ -292,19 +300,15 @@ def render(results: Dict[str, object], gpu: Sequence[Dict[str, object]] = ()) ->
                      '`benchmarks/gpu.sh` (ROS-free core only, under 6 minutes) writes '
                      '`benchmarks/gpu_<card>.json` on a machine with one; this report includes '
                      'it when it is committed.')
-    if 'backends' in results:
-        lines += ['', '## Inference backends (CPU)', ''] + backend_tables(results['backends'])
-    if 'contention' in results:
-        lines += ['', '## Contention (replay beside other processes)', '']
-        lines += contention_tables(results['contention'])
-    if 'geometry' in results:
-        lines += ['', '## The geometric stage (corners, essential matrix, road step)', '']
-        lines += geometry_tables(results['geometry'])
-    if 'node' in results:
-        lines += ['', '## Node overhead (vo_node over real ROS 2)', '']
-        lines += _node_tables(results['node'])
-    if 'accuracy' in results:
-        lines += ['', '## Accuracy', ''] + _accuracy_tables(results['accuracy'])
+    sections = (('backends', 'Inference backends (CPU)', backend_tables),
+                ('contention', 'Contention (replay beside other processes)', contention_tables),
+                ('geometry', 'The geometric stage (corners, essential matrix, road step)',
+                 geometry_tables),
+                ('node', 'Node overhead (vo_node over real ROS 2)', _node_tables),
+                ('accuracy', 'Accuracy', _accuracy_tables))
+    for key, title, tables in sections:
+        if key in results:
+            lines += ['', f'## {title}', ''] + _section_lines(results[key], tables)
     return '\n'.join(lines) + '\n'
 
 
@@ -314,8 +318,6 @@ def _load(conditions) -> str:
 
 
 def _node_tables(node) -> List[str]:
-    if 'skipped' in node:
-        return [f'Not run: {node["skipped"]}']
     lines = []
     for label, result in node.items():
         lines += [f'### {label}', '', result['conditions'] + '.', '',
