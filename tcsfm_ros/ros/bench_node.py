@@ -33,22 +33,21 @@ PACKAGE_PARENT = Path(__file__).resolve().parents[2]
 
 
 def camera_messages(image, stamp: int, camera):
-    """Return the ``(Image, CameraInfo)`` of a uint8 RGB frame ``[H,W,3]`` stamped ``stamp`` ns."""
-    from sensor_msgs.msg import CameraInfo, Image
+    """Return the ``(Image, CameraInfo)`` of a uint8 RGB frame ``[H,W,3]`` stamped ``stamp`` ns.
+
+    ``camera``: the frame's :class:`~tcsfm_ros.core.geometry.camera.Intrinsics`; the
+    CameraInfo is the node's own for an undistorted image (plumb_bob, D = 0, R = I,
+    P = [K | 0]: :func:`tcsfm_ros.ros.conversions.camera_info_message`).
+    """
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Header
+
+    from tcsfm_ros.ros import conversions
     height, width = image.shape[:2]
-    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-    msg = Image()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-    msg.header.frame_id = 'camera_optical_frame'
-    msg.height, msg.width, msg.encoding, msg.step = height, width, 'rgb8', 3 * width
+    header = Header(stamp=conversions.time_message(stamp), frame_id='camera_optical_frame')
+    msg = Image(header=header, height=height, width=width, encoding='rgb8', step=3 * width)
     msg.data = image.tobytes()
-    info = CameraInfo()
-    info.header = msg.header
-    info.width, info.height = width, height
-    info.k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
-    info.p = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-    info.distortion_model, info.d = 'plumb_bob', [0.0] * 5
-    return msg, info
+    return msg, conversions.camera_info_message(header, camera)
 
 
 def harness(spec_path) -> int:

@@ -2,7 +2,8 @@
 
 The values (twist, covariance, REP-118 depth, the path) are computed once, by
 :class:`tcsfm_ros.pipeline.FramePipeline`; what goes into each field (a pose's position and
-quaternion, the covariance layout, the 32FC1 bytes, the CameraInfo's K, R, P, D) is
+quaternion, the covariance layout, the 32FC1 bytes, the CameraInfo's K, R, P, D, a stamp's
+seconds and nanoseconds) is
 :mod:`tcsfm_ros.data.bags.messages`' content functions, which the bag writer wraps into rosbags
 messages the same way: these functions only put it into rclpy's classes.
 """
@@ -10,6 +11,7 @@ messages the same way: these functions only put it into rclpy's classes.
 import functools
 from typing import Optional, Sequence
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry
@@ -19,7 +21,8 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from tcsfm_ros.core.geometry.camera import Intrinsics
 from tcsfm_ros.data.bags.messages import (camera_info_content, depth_image_content,
-                                          odometry_content, pose_content, PoseContent)
+                                          odometry_content, pose_content, PoseContent,
+                                          stamp_content)
 from tcsfm_ros.data.bags.typestores import newest_typestore
 
 #: Encapsulation ids of plain CDR (big, little endian), the format of rmw_fastrtps and
@@ -56,6 +59,12 @@ def from_cdr(serialized: bytes, msgtype: str, msg_class):
     except Exception as error:  # noqa: B902 - whatever the parser raises, the frame is bad
         raise ValueError(f'undecodable {msgtype} ({len(serialized)} bytes): '
                          f'{type(error).__name__}: {error}') from None
+
+
+def time_message(stamp_ns: int) -> Time:
+    """Return the builtin_interfaces Time of a stamp in ns."""
+    sec, nanosec = stamp_content(stamp_ns)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def _fill_pose(pose: Pose, content: PoseContent) -> Pose:

@@ -7,7 +7,6 @@ each stamped with the input image's stamp. The Path message is the pipeline's on
 messages (:meth:`FramePublishers.path_entry`), so no pose is converted twice.
 """
 
-from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -22,11 +21,6 @@ except ImportError:  # pragma: no cover - depends on the installation
 
 #: ``queue.mode: all``'s QoS (nothing dropped), for its inputs and outputs alike.
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def stamp_message(stamp_ns: int) -> Time:
-    """Return the builtin_interfaces Time of a stamp in ns."""
-    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
 
 
 class FramePublishers:
@@ -59,7 +53,7 @@ class FramePublishers:
 
     def path_entry(self, stamp_ns: int, odom_T_base):
         """Return the PoseStamped (in ``odom_frame``) the pipeline's path keeps of a pose."""
-        header = Header(stamp=stamp_message(stamp_ns), frame_id=self.params.odom_frame)
+        header = Header(stamp=conversions.time_message(stamp_ns), frame_id=self.params.odom_frame)
         return conversions.pose_stamped(header, odom_T_base)
 
     def publish(self, frame, frame_id: str, path) -> None:
@@ -67,7 +61,7 @@ class FramePublishers:
 
         The depth and its camera info go out in ``frame_id``, the image's own.
         """
-        params, stamp = self.params, stamp_message(frame.stamp_ns)
+        params, stamp = self.params, conversions.time_message(frame.stamp_ns)
         odom_header = Header(stamp=stamp, frame_id=params.odom_frame)
         pose = frame.odom_T_base
         self.odom.publish(conversions.odometry_message(

@@ -146,8 +146,7 @@ def test_the_node_publishes_what_the_bag_writer_writes():
     depth = rng.uniform(1.0, 80.0, (4, 6)).astype(np.float32)
     depth[0, 0], depth[1, 2] = np.nan, np.inf
     intrinsics = Intrinsics(40.0, 41.0, 2.5, 1.5, 6, 4)
-    header = Header(frame_id='odom')
-    header.stamp.sec, header.stamp.nanosec = messages.stamp_content(stamp_ns)
+    header = Header(stamp=conversions.time_message(stamp_ns), frame_id='odom')
     bag_header = messages.header_msg(types, stamp_ns, 'odom')
     pairs = {
         'nav_msgs/msg/Odometry': (
