@@ -42,7 +42,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              'bags/kitti06_0-50 (replayed by the contention section)')
     parser.add_argument('--device', default='cpu', help='cpu | cuda | cuda:N | auto')
     parser.add_argument('--threads', type=int, default=2,
-                        help='torch.set_num_threads (default 2: this machine)')
+                        help="the benchmark's own protocol setting: the CPU thread count every "
+                             'section is measured at (torch.set_num_threads in this process, '
+                             "each backend's pools, inference.threads of the replays and of "
+                             'the node it starts), recorded with the results; not a config '
+                             'override (the bench takes none) (default 2: this machine)')
     parser.add_argument('--model', default=None,
                         help='checkpoint for the accuracy section (default: the shipped model)')
     parser.add_argument('--out', default=str(DEFAULT_OUT),

@@ -22,7 +22,8 @@ Writes ``OUT/eval.md`` (the tables, with the per-frame cost of every mode) and
 import argparse
 import sys
 
-from tcsfm_ros.cli.arguments import size_torch_pools
+from tcsfm_ros.cli.arguments import (add_deprecated_flag, add_overrides_option, override_key,
+                                     size_torch_pools)
 
 
 def _run(args) -> int:
@@ -34,7 +35,7 @@ def _run(args) -> int:
     try:
         # --platform under --set (a key the user names wins), recorded as the --set it is.
         args.set = [f'{key}={value}' for key, value in platform_overrides(args.platform).items()
-                    if not any(item.startswith(key + '=') for item in args.set)] + args.set
+                    if not any(override_key(item) == key for item in args.set)] + args.set
         size_torch_pools(parse_overrides(args.set))
         run(args)
     except (EvalError, CheckpointError, ConfigError, ReplayError, OSError, ValueError) as error:
@@ -73,25 +74,26 @@ def add_parser(commands) -> argparse.ArgumentParser:
     parser.add_argument('--pft-frames', type=int, default=60,
                         help='+pft modes run on the first N frames of every sequence (0: all; '
                         'default 60)')
-    parser.add_argument('--window', choices=('causal', 'centred'), default='causal',
-                        help="tracker window (default causal, the node's; centred is the "
-                        "paper's: PFT sees both neighbours, about twice the PFT cost)")
-    parser.add_argument('--scale-source', choices=('camera_height', 'network', 'fixed'),
-                        default='camera_height', help='scale.mode (default camera_height)')
     parser.add_argument('--max-depth', type=float, default=80.0,
                         help='depth cap in metres (default 80)')
     parser.add_argument('--max-segment-m', type=float, default=None,
                         help='drop devkit segment lengths above this (m), e.g. 400 for 100-400 '
                         'm segments (default: every devkit length shorter than the shortest '
                         'sequence; runs under 100 m keep their 10-50 m lengths)')
-    parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
-                        help='further config overrides for every mode (e.g. pft.epochs=10)')
+    add_overrides_option(parser, 'config overrides for every mode, e.g. '
+                         "egomotion.window=centred (the paper's window: PFT sees both "
+                         "neighbours, about twice the PFT cost; default causal, the node's), "
+                         'scale.mode=network (default camera_height), inference.threads=1 '
+                         "(torch's CPU threads; default torch's choice), pft.epochs=10")
     parser.add_argument('--platform', default='', help='platform preset for every mode: car | '
                         'ground_robot | handheld (tcsfm_ros/core/platforms.py); --set keys win')
     parser.add_argument('--device', default='cpu', help='auto | cpu | cuda | cuda:N '
                         '(default cpu)')
-    parser.add_argument('--threads', type=int, default=0,
-                        help="CPU threads for torch (default: torch's choice)")
+    # Deprecated names of config keys (the committed docs/eval/ commands still use them).
+    add_deprecated_flag(parser, '--window', 'egomotion.window', choices=('causal', 'centred'))
+    add_deprecated_flag(parser, '--scale-source', 'scale.mode',
+                        choices=('camera_height', 'network', 'fixed'))
+    add_deprecated_flag(parser, '--threads', 'inference.threads', type=int)
     parser.add_argument('--out', default='out/eval', help='output folder (default out/eval)')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
     parser.set_defaults(handler=_run)

@@ -2,6 +2,8 @@
 
 import argparse
 
+from tcsfm_ros.cli.arguments import add_deprecated_flag, add_overrides_option
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``export`` and ``curves`` on ``subparsers`` (an argparse subparsers action)."""
@@ -20,17 +22,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="config of an authors' best_model.pt (authors_kitti)")
     export.add_argument('--cache', action='store_true',
                         help='instead: build the backend cache of the checkpoint (the exported '
-                             'and compiled networks vo_node reads at start-up) for '
-                             "--backend and --threads, e.g. in a robot's image")
-    export.add_argument('--cache-dir', default='',
-                        help="with --cache: the cache folder (inference.cache_dir; default '': "
-                             '$TCSFM_CACHE_DIR, else $XDG_CACHE_HOME/tcsfm_ros, else '
-                             '~/.cache/tcsfm_ros)')
-    export.add_argument('--backend', default='auto',
-                        help='with --cache: inference.backend (auto, onnxruntime, openvino)')
-    export.add_argument('--threads', type=int, default=0,
-                        help="with --cache: inference.threads of the robot's node (0: the "
-                             'cores this process may use); it is part of the key')
+                             'and compiled networks vo_node reads at start-up) for the '
+                             "inference settings of --set, e.g. in a robot's image")
+    add_overrides_option(export, "with --cache: the robot's node's inference settings, e.g. "
+                         'inference.backend=openvino (auto, onnxruntime, openvino; default '
+                         'auto) inference.threads=4 (0, the default: the cores this process '
+                         'may use; part of the cache key) inference.cache_dir=DIR (default: '
+                         '$TCSFM_CACHE_DIR, else $XDG_CACHE_HOME/tcsfm_ros, else '
+                         '~/.cache/tcsfm_ros)')
+    # Deprecated names of the inference keys.
+    add_deprecated_flag(export, '--cache-dir', 'inference.cache_dir')
+    add_deprecated_flag(export, '--backend', 'inference.backend')
+    add_deprecated_flag(export, '--threads', 'inference.threads', type=int)
     export.set_defaults(handler=run_export)
     curves = subparsers.add_parser(
         'curves', help='plot training and validation loss curves of training runs',
@@ -93,18 +96,16 @@ def run_export_cache(args) -> int:
     from tcsfm_ros.core.backend_cache import LOG as cache_log
     from tcsfm_ros.core.backends import BackendError, tracker_forwards
     from tcsfm_ros.core.checkpoint import CheckpointError, load_checkpoint
-    from tcsfm_ros.core.config import ConfigError, PFTMode
+    from tcsfm_ros.core.config import ConfigError, parse_overrides, PFTMode
 
     handler = logging.StreamHandler(sys.stdout)  # the cache's INFO lines (a rebuilt entry)
     cache_log.addHandler(handler)
     level, cache_log.level = cache_log.level, logging.INFO
     try:
         checkpoint = load_checkpoint(args.checkpoint, args.preset)
-        config = checkpoint.run_config.with_overrides({
-            'inference.backend': args.backend, 'inference.threads': args.threads,
-            'inference.cache_dir': args.cache_dir})
+        config = checkpoint.run_config.with_overrides(parse_overrides(args.set))
         if config.inference.cache_dir == 'none':
-            print('tcsfm export: --cache-dir none: there is no cache to build')
+            print('tcsfm export: inference.cache_dir none: there is no cache to build')
             return 2
         *_, what = tracker_forwards(config.inference, config.pft.mode is not PFTMode.OFF,
                                     config.model, *checkpoint.networks('cpu'), 'cpu',
@@ -116,8 +117,8 @@ def run_export_cache(args) -> int:
         cache_log.removeHandler(handler)
         cache_log.setLevel(level)
     if not any('cache' in info for info in what.values()):
-        print(f'tcsfm export: inference.backend {args.backend} runs torch here (no onnxruntime '
-              'or openvino extra installed): torch needs no cache')
+        print(f'tcsfm export: inference.backend {config.inference.backend} runs torch here (no '
+              'onnxruntime or openvino extra installed): torch needs no cache')
         return 2
     words = {'miss': 'built', 'hit': 'already cached', 'not read': 'not needed'}
     for kind, info in what.items():

@@ -7,7 +7,7 @@ A front end: the options become one :class:`tcsfm_ros.replay.ReplaySettings`. Se
 from pathlib import Path
 import sys
 
-from tcsfm_ros.cli.arguments import size_torch_pools
+from tcsfm_ros.cli.arguments import add_overrides_option, size_torch_pools
 
 
 def _run(args) -> int:
@@ -75,8 +75,8 @@ def add_parser(subparsers):
                         'handheld (the geometric stage, step source and motion prior; '
                         'tcsfm_ros/core/platforms.py); --set keys win over it')
     parser.add_argument('--device', default='auto', help='auto | cpu | cuda | cuda:N')
-    parser.add_argument('--set', nargs='+', default=[], metavar='SECTION.FIELD=VALUE',
-                        help='config overrides, e.g. egomotion.iterations=1 scale.mode=fixed')
+    add_overrides_option(parser, 'config overrides, e.g. egomotion.iterations=1 scale.mode=fixed '
+                         'inference.threads=2')
     parser.add_argument('--path-max-length', type=int, default=1000,
                         help='poses kept in /path (the node default 1000)')
     parser.add_argument('--preview-every', type=int, default=5,

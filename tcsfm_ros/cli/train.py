@@ -82,7 +82,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help='stop after this step (checkpoint written) without changing the '
                         'schedule; continue later with --resume')
     parser.add_argument('--threads', type=int, default=0,
-                        help="CPU threads for torch (default: torch's choice)")
+                        help="CPU threads of this training process's torch (default: torch's "
+                             'choice); not inference.threads, which is how a node runs the '
+                             'model')
     parser.add_argument('--no-progress', action='store_true', help='no tqdm progress bar')
     parser.add_argument('overrides', nargs='*', metavar='KEY=VALUE',
                         help='dotted overrides, e.g. train.steps=200 model.encoder_width=16')

@@ -28,7 +28,12 @@ def _timing(run_log):
 
 
 def command_line(args) -> str:
-    """Return the ``tcsfm eval`` command that reproduces ``args`` (every option explicit)."""
+    """Return the ``tcsfm eval`` command that reproduces ``args`` (every option explicit).
+
+    A config setting is recorded by its one name, as the ``--set`` item it is (the deprecated
+    ``--window``, ``--scale-source`` and ``--threads`` were turned into theirs as the command
+    was parsed); the window and scale mode that ran are in the result's ``settings``.
+    """
     parts = ['tcsfm eval', f'--model {args.model}']
     for option, value in (('--model-1iter', args.model_1iter), ('--heldout', args.heldout),
                           ('--heldout-root', args.heldout_root), ('--kitti', args.kitti),
@@ -38,15 +43,12 @@ def command_line(args) -> str:
     if args.kitti_sequences:
         parts.append('--kitti-sequences ' + ' '.join(args.kitti_sequences))
     parts += [f'--modes {args.modes}'] + (['--baselines'] if args.baselines else [])
-    parts += [f'--pft-frames {args.pft_frames}', f'--window {args.window}',
-              f'--scale-source {args.scale_source}', f'--max-depth {args.max_depth:g}']
+    parts += [f'--pft-frames {args.pft_frames}', f'--max-depth {args.max_depth:g}']
     if args.max_segment_m is not None:
         parts.append(f'--max-segment-m {args.max_segment_m:g}')
     if args.set:
         parts.append('--set ' + ' '.join(args.set))
     parts.append(f'--device {args.device}')
-    if args.threads:
-        parts.append(f'--threads {args.threads}')
     parts.append(f'--out {args.out}')
     return ' '.join(parts)
 
@@ -56,19 +58,17 @@ def command_line(args) -> str:
 def run(args) -> dict:
     """Run the evaluation described by parsed ``args``; write ``eval.md`` and ``eval.json``.
 
-    ``args`` holds the options of ``tcsfm eval`` (``tcsfm_ros.cli.eval``) by their names.
-    Raises :class:`EvalError` (or ``ConfigError``, ``CheckpointError``) before anything runs
-    when a setting or an input cannot be used.
+    ``args`` holds the options of ``tcsfm eval`` (``tcsfm_ros.cli.eval``) by their names;
+    config settings (the window, the scale mode, ``inference.threads``) are its ``--set``
+    items (``args.set``). torch's thread pools are sized by the command, once, from those,
+    not here. Raises :class:`EvalError` (or ``ConfigError``, ``CheckpointError``) before
+    anything runs when a setting or an input cannot be used.
     """
-    import torch
-
     from tcsfm_ros.evaluation.jsonsafe import json_safe
 
     start = time.perf_counter()
     load_start = _load_average()
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
-    if args.threads:
-        torch.set_num_threads(args.threads)
     modes = parse_modes(args.modes)
     models = load_models([('--model', args.model), ('--model-1iter', args.model_1iter)])
     sample = _check(args, modes, models)
@@ -120,7 +120,6 @@ def _check(args, modes, models):
     args.run_log = []
     refine = next((m.overrides() for m in modes if m.refine), {})
     return Config().with_overrides({
-        'egomotion.window': args.window, 'scale.mode': args.scale_source,
         'pft.mode': 'per_frame' if any(m.pft for m in modes) else 'off', **args.overrides,
         **refine})
 
@@ -128,7 +127,7 @@ def _check(args, modes, models):
 def _settings(args, sample, modes) -> dict:
     """Return the settings record of the result (what every mode shares)."""
     import torch
-    settings = {'window': args.window, 'scale_source': args.scale_source,
+    settings = {'window': sample.egomotion.window, 'scale_source': sample.scale.mode.value,
                 'camera_height_m': sample.scale.camera_height_m,
                 'device': str(args.device_obj), 'threads': torch.get_num_threads(),
                 'overrides': args.overrides, 'pft_frames': args.pft_frames,

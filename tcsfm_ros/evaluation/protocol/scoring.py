@@ -14,20 +14,20 @@ LIDAR_ROW_BANDS = 6
 def track_mode(models, mode, sequence, args, limit, say):
     """Track ``sequence`` (its first ``limit`` frames; None: all) in one :class:`Mode`.
 
-    ``args`` gives ``window``, ``overrides`` (applied before the mode's own, ``+refine``),
-    ``scale_source``, ``device_obj`` and the ``run_log`` the per-frame timings go to. A
-    rendered route runs with its own camera mounting (:func:`mounting_overrides`).
+    ``args`` gives ``overrides`` (the ``--set`` items, the window and scale mode among
+    them; applied before the mode's own, ``+refine``), ``device_obj`` and the ``run_log``
+    the per-frame timings go to. A rendered route runs with its own camera mounting
+    (:func:`mounting_overrides`).
     """
     from tcsfm_ros.evaluation.protocol.inputs import mounting_overrides
     from tcsfm_ros.evaluation.runner import track_sequence
     model = models[mode.trained]['checkpoint']
-    overrides = {'egomotion.window': args.window, **mounting_overrides(sequence)}
+    overrides = dict(mounting_overrides(sequence))
     overrides.update(args.overrides)
     overrides.update(mode.overrides())
     count = len(sequence) if limit is None else min(limit, len(sequence))
     tracked = track_sequence(model, sequence, iterations=mode.test, pft=mode.pft,
-                             scale_source=args.scale_source, overrides=overrides,
-                             device=args.device_obj, limit=count)
+                             overrides=overrides, device=args.device_obj, limit=count)
     timing = tracked.timing_summary()
     args.run_log.append({'mode': mode.label, 'frames': len(tracked), 'timing_ms': timing})
     say(f'    {mode.label:10s} {len(tracked):5d} frames in {tracked.wall_s:7.1f} s '
