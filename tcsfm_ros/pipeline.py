@@ -32,6 +32,7 @@ waits), and :meth:`FramePipeline.finish` returns the last one.
 
 from collections import deque
 from dataclasses import dataclass
+import time
 from typing import Any, Callable, Deque, Optional, Tuple
 
 import cv2
@@ -105,6 +106,11 @@ class Frame(SessionFrame):
             or input resolution (``depth_resolution``).
         depth_intrinsics: :class:`Intrinsics` of ``depth``.
         max_range_m: the range beyond which ``depth`` is +Inf.
+        track_ms: wall time (ms) of the tracking session's call that decided the frame
+            (``TrackingSession.track`` in :meth:`FramePipeline.track`, ``finish`` in
+            :meth:`FramePipeline.finish`; the tracker's work is most of it): any decided
+            frame, None before. With a centred window that is the next frame's call, the one
+            that returned this frame.
 
     A rejected frame's ``reason`` starts with ``'image rejected: '`` (decoding, undistortion)
     or ``'frame rejected: '`` (the tracker refused it, e.g. a repeated stamp).
@@ -119,6 +125,7 @@ class Frame(SessionFrame):
     depth: Optional[np.ndarray] = None
     depth_intrinsics: Optional[Intrinsics] = None
     max_range_m: float = float('inf')
+    track_ms: Optional[float] = None
 
 
 class FramePipeline:
@@ -229,14 +236,17 @@ class FramePipeline:
 
         That is ``frame`` itself, or with a centred window the previous frame (``frame`` is
         then held back, :data:`PENDING`, in the tracker's window). A tracked frame comes back
-        filled in and its pose joins :attr:`path`.
+        filled in and its pose joins :attr:`path`; the decided frame's ``track_ms`` is the
+        session call's wall time.
         """
-        return self._filled(self.session.track(frame))
+        started = time.perf_counter()
+        return self._filled(self.session.track(frame), started)
 
     def finish(self) -> Optional[Frame]:
         """Return the frame the centred window still holds back, decided, else None."""
+        started = time.perf_counter()
         frame = self.session.finish()
-        return None if frame is None else self._filled(frame)
+        return None if frame is None else self._filled(frame, started)
 
     def restart(self) -> None:
         """Restart tracking (``~/reset``); the next pose continues from the last one."""
@@ -248,7 +258,9 @@ class FramePipeline:
         return self.session.restarts
 
     # -- output ---------------------------------------------------------------------------
-    def _filled(self, frame: Frame) -> Frame:
+    def _filled(self, frame: Frame, started: float) -> Frame:
+        # started: time.perf_counter() (s) when the session's call began
+        frame.track_ms = 1e3 * (time.perf_counter() - started)
         if frame.status == REJECTED:
             frame.reason = f'frame rejected: {frame.reason}'
         elif frame.status == TRACKED:

@@ -3,6 +3,7 @@
 from pathlib import Path
 import re
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -100,6 +101,36 @@ def test_tracked_frames_give_pose_twist_depth_and_a_bounded_path(sequence):
     # The one path: the pipeline's, bounded, up to and with the last frame (no per-frame copy).
     assert [stamp for stamp, _ in pipeline.path] == [o.stamp_ns for o in outputs[-3:]]
     assert pipeline.path[-1][1] is output.odom_T_base
+
+
+def test_track_ms_is_the_wall_time_of_the_call_that_decided_the_frame(sequence):
+    images, _, _ = sequence
+    pipeline = _pipeline(sequence)
+    for index, image in enumerate(images[:3]):
+        frame = pipeline.prepare(1_000_000_000 + index * PERIOD_NS, image, tag=index)
+        assert frame.track_ms is None  # not decided yet
+        started = time.perf_counter()
+        output = pipeline.track(frame)
+        call_ms = 1e3 * (time.perf_counter() - started)
+        assert output is frame and output.status == TRACKED
+        # It holds the tracker's own stages (disjoint spans inside Tracker.track) and lies
+        # inside the pipeline's call.
+        assert sum(output.estimate.timings_ms.values()) <= output.track_ms <= call_ms
+    repeated = pipeline.track(pipeline.prepare(1_000_000_000 + 2 * PERIOD_NS, images[2]))
+    assert repeated.status == REJECTED and 0 < repeated.track_ms  # decided by the session
+    wrong = pipeline.push(1_000_000_000, np.zeros((HEIGHT + 1, WIDTH, 3), np.uint8))
+    assert wrong.status == REJECTED and wrong.track_ms is None  # never reached the session
+    centred = _pipeline(sequence, egomotion=EgomotionConfig(iterations=1, window='centred'))
+    pushed = [centred.prepare(1_000_000_000 + i * PERIOD_NS, images[i]) for i in range(3)]
+    assert centred.track(pushed[0]).status == SKIPPED
+    started = time.perf_counter()
+    assert centred.track(pushed[1]) is pushed[0]
+    call_ms = 1e3 * (time.perf_counter() - started)
+    assert 0 < pushed[0].track_ms <= call_ms and pushed[1].track_ms is None  # held back
+    centred.track(pushed[2])
+    started = time.perf_counter()
+    assert centred.finish() is pushed[2]
+    assert 0 < pushed[2].track_ms <= 1e3 * (time.perf_counter() - started)
 
 
 def test_the_camera_travels_with_the_frame(sequence):

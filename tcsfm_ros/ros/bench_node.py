@@ -3,9 +3,10 @@
 Two processes, inside a loopback-only network namespace of their own (``unshare -rn``,
 ``ROS_DOMAIN_ID`` :data:`NODE_DOMAIN_ID`), started by :func:`run_driver`, which ``tcsfm bench``
 (:mod:`tcsfm_ros.cli.bench`) hands to :func:`tcsfm_ros.bench.node.node_section`: :func:`driver`
-runs :class:`~tcsfm_ros.ros.vo_node.VoNode` (timing its tracker) with the executor vo_node's
-main uses, and starts :func:`harness` in a child, the camera that publishes rgb8 images with
-their CameraInfo and records when each Odometry comes back. Both write plain JSON; the figures
+runs :class:`~tcsfm_ros.ros.vo_node.VoNode` with the executor vo_node's main uses (each
+published frame's tracking time read from its record: ``outputs.listeners``, ``track_ms``),
+and starts :func:`harness` in a child, the camera that publishes rgb8 images with their
+CameraInfo and records when each Odometry comes back. Both write plain JSON; the figures
 are computed ROS-free by :mod:`tcsfm_ros.bench.node`, which knows nothing of this module. Run
 as ``python -m tcsfm_ros.ros.bench_node --driver SPEC.json`` (the harness: ``--harness``).
 Light at import (rclpy and torch are imported where used): :func:`main` sets OpenMP's waiting
@@ -189,16 +190,11 @@ def _run_mode(spec, model, mode: str):
                                      Parameter('executor', value=spec.get('executor', 'auto')),
                                      # torch's pools: sized once, by the node, from its config
                                      Parameter('inference.threads', value=spec['threads'])])
-    tracked = {}
-    track = vo.tracker.track
+    tracked = {}  # stamp_ns -> ms: each published frame's own tracking time, on the worker
 
-    def timed_track(stamp_ns, image, intrinsics, tag=None):
-        start = time.perf_counter()
-        try:
-            return track(stamp_ns, image, intrinsics, tag)
-        finally:
-            tracked[stamp_ns] = 1e3 * (time.perf_counter() - start)
-    vo.tracker.track = timed_track  # instrumentation only: times the node's own tracker
+    def on_published(frame):
+        tracked[frame.stamp_ns] = frame.track_ms
+    vo.outputs.listeners.append(on_published)
     spinner = Spinner(context, [vo], executor=vo.executor_kind).start()  # as vo_node's main
     try:
         recorded = _run_harness(spec, namespace)
@@ -219,7 +215,10 @@ def driver(spec_path) -> int:
     """Run vo_node in this process and the camera harness in a child; write the raw records.
 
     Writes ``spec['out']``: ``{'model', 'bare_tracker_ms': [ms], 'modes': {'latest' | 'all':
-    {'recorded', 'tracked': [[stamp_ns, ms]], 'node_counters'}}}``. torch's pools are the
+    {'recorded', 'tracked': [[stamp_ns, ms]], 'node_counters'}}}``; ``tracked``: the
+    published frames' :attr:`~tcsfm_ros.pipeline.Frame.track_ms` (the pipeline's tracking
+    session call, ``Tracker.track`` and the session's guards), ``node_counters['tracked']``
+    how many. torch's pools are the
     node's, sized from ``inference.threads`` = ``spec['threads']`` as vo_node sizes them; the
     bare tracker, timed after, runs with the same.
     """

@@ -7,11 +7,14 @@ each stamped with the input image's stamp. The Path message is the pipeline's on
 messages (:meth:`FramePublishers.path_entry`), so no pose is converted twice.
 """
 
+from typing import Callable, List
+
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 
+from tcsfm_ros.pipeline import Frame
 from tcsfm_ros.ros import conversions
 
 try:  # tf2_ros is not in the PyPI wheels; a full ROS install has it
@@ -33,6 +36,12 @@ class FramePublishers:
         params: the node's :class:`~tcsfm_ros.ros.params.NodeParameters` (frames, queue mode,
             points).
 
+    Attributes:
+        listeners: callables :meth:`publish` calls with each frame it published, after its
+            messages went out, on the publishing thread (``vo_node``'s worker): a program that
+            embeds the node reads its published records there (``tcsfm bench`` the frames'
+            ``track_ms``). Empty at first; a listener must be quick and must not raise.
+
     """
 
     def __init__(self, node, params):
@@ -50,13 +59,14 @@ class FramePublishers:
         # Filled for every frame: building an Odometry's nested messages costs more than
         # filling them, and a publisher copies what it publishes.
         self._odom_msg = Odometry()
+        self.listeners: List[Callable[[Frame], None]] = []
 
     def path_entry(self, stamp_ns: int, odom_T_base):
         """Return the PoseStamped (in ``odom_frame``) the pipeline's path keeps of a pose."""
         header = Header(stamp=conversions.time_message(stamp_ns), frame_id=self.params.odom_frame)
         return conversions.pose_stamped(header, odom_T_base)
 
-    def publish(self, frame, frame_id: str, path) -> None:
+    def publish(self, frame: Frame, frame_id: str, path) -> None:
         """Publish a tracked ``frame`` and ``path`` (the pipeline's PoseStamped, oldest first).
 
         The depth and its camera info go out in ``frame_id``, the image's own.
@@ -78,3 +88,5 @@ class FramePublishers:
         if self.points is not None:
             self.points.publish(conversions.point_cloud_message(
                 depth_header, frame.depth, frame.depth_intrinsics, params.points_decimation))
+        for listener in self.listeners:
+            listener(frame)

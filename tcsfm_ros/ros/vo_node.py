@@ -33,6 +33,7 @@ from tcsfm_ros.core.device import select_device
 from tcsfm_ros.core.platforms import apply_platform
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker, TrackerError
+from tcsfm_ros.data.bags.records import CAMERA_INFO_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, Frame, FramePipeline, NON_FINITE, REJECTED, TRACKED
 from tcsfm_ros.ros import conversions
 from tcsfm_ros.ros.diagnostics import Counters, ProblemLog, ReportPeriod, SourceTally
@@ -44,7 +45,6 @@ from tcsfm_ros.ros.startup import StartupLog
 
 #: Images an ``all``-mode node holds while no CameraInfo has arrived (``latest``: queue.size).
 WAITING_FOR_CAMERA_INFO = 100
-CAMERA_INFO_MSGTYPE = 'sensor_msgs/msg/CameraInfo'
 
 
 class StartupError(RuntimeError):
@@ -56,7 +56,8 @@ class VoNode(Node):
 
     Attributes: ``pipeline`` (:class:`~tcsfm_ros.pipeline.FramePipeline`: its ``session``,
     its ``path``), ``worker`` (:class:`~tcsfm_ros.ros.spinning.FrameWorker`: its ``queue``,
-    ``thread``), ``counters`` (:class:`~tcsfm_ros.ros.diagnostics.Counters`, thread-safe).
+    ``thread``), ``counters`` (:class:`~tcsfm_ros.ros.diagnostics.Counters`, thread-safe),
+    ``outputs`` (:class:`~tcsfm_ros.ros.publishing.FramePublishers`: its ``listeners``).
     """
 
     def __init__(self, networks=None, model_config: Optional[Config] = None, **node_kwargs):
@@ -100,10 +101,9 @@ class VoNode(Node):
         self._create_interfaces()
         self.pipeline = FramePipeline(self.tracker, self.params.depth_resolution,
                                       self.params.path_max_length, self.params.lost_quality,
-                                      self._outputs.path_entry)
+                                      self.outputs.path_entry)
         self._state = 'waiting for camera_info'
-        self.counters = Counters()
-        self._problems = ProblemLog()
+        self.counters, self._problems = Counters(), ProblemLog()  # both locked: two threads
         self._last_restart = ''
         self._sources = SourceTally()  # the last frame's scale and sources, and the counts
         self.worker = FrameWorker(self._process, self._on_failure, self._restart,
@@ -156,7 +156,7 @@ class VoNode(Node):
         for msgtype, msg_class in ((CAMERA_INFO_MSGTYPE, CameraInfo),
                                    (self._msgtype, self._msg_class)):  # build the parsers now
             conversions.from_cdr(serialize_message(msg_class()), msgtype, msg_class)
-        self._outputs = FramePublishers(self, self.params)
+        self.outputs = FramePublishers(self, self.params)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -253,7 +253,7 @@ class VoNode(Node):
         if frame.status != TRACKED or self.worker.abandoned:  # abandoned: publishers may go
             return  # skipped (input.stride, the centred window's first frame) or not tracked
         frame_id, received = frame.tag
-        self._outputs.publish(frame, frame_id, self.pipeline.path)
+        self.outputs.publish(frame, frame_id, self.pipeline.path)
         estimate = frame.estimate
         self._state = 'lost' if frame.lost and estimate.index > 0 else 'tracking'
         self._sources.add(estimate)

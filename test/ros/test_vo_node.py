@@ -123,6 +123,8 @@ def _stamp_ns(msg):
 
 def test_every_frame_gives_one_odometry_in_all_mode():
     harness = Harness({'queue.mode': 'all', 'path.max_length': 100})
+    published = []  # the node's listeners: each published frame's record, on its worker
+    harness.node.outputs.listeners.append(lambda f: published.append((f.stamp_ns, f.track_ms)))
     try:
         # The first frames may go out before discovery finishes: send camera_info first.
         harness.info_pub.publish(_info_msg(Time()))
@@ -132,6 +134,8 @@ def test_every_frame_gives_one_odometry_in_all_mode():
         odometry = harness.odometry
         assert len(odometry) == 500, f'{len(odometry)} Odometry messages for 500 frames'
         assert [_stamp_ns(m) for m in odometry] == stamps
+        assert [stamp for stamp, _ in published] == stamps
+        assert all(0 < track_ms < 60_000 for _, track_ms in published)
         for msg in odometry:
             assert msg.header.frame_id == 'odom' and msg.child_frame_id == 'base_link'
             covariance = np.array(msg.pose.covariance)
