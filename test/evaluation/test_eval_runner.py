@@ -437,15 +437,17 @@ def test_tcsfm_eval_with_only_a_pft_mode_reports_the_subset(tiny_models, tmp_pat
 
 def test_tcsfm_eval_flip_post_processing(tiny_models, tmp_path, capsys):
     depth = str(shared_dir() / 'data' / 'kitti_raw_depth')
-    base = ['eval', '--model', str(tiny_models[4]), '--depth', depth, '--threads', '1',
-            '--quiet']
+    base = ['eval', '--model', str(tiny_models[4]), '--depth', depth, '--set',
+            'inference.threads=1', '--quiet']
     rows = {}
     for flip in ('false', 'true'):
         out = tmp_path / f'flip_{flip}'
         assert main(base + ['--modes', '4/4', '--set', f'input.flip_post_process={flip}',
                             '--out', str(out)]) == 0
         result = json.loads((out / 'eval.json').read_text())
-        assert result['settings']['overrides'] == {'input.flip_post_process': flip == 'true'}
+        # Every --set item is recorded, inference.threads among them (one name per setting).
+        assert result['settings']['overrides'] == {'inference.threads': 1,
+                                                   'input.flip_post_process': flip == 'true'}
         rows[flip] = result['lidar']['full']['rows']['4/4']['depth']['median']['abs_rel']
     # The blend changes the depth that is scored (the tiny model is not flip-symmetric).
     assert rows['true'] != pytest.approx(rows['false'], rel=1e-6)
