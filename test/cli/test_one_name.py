@@ -9,6 +9,7 @@ them and must still parse to what they ran.
 
 import json
 from pathlib import Path
+import re
 import shlex
 
 import pytest
@@ -170,3 +171,51 @@ def test_the_recorded_eval_commands_still_parse_to_what_they_ran(capsys):
         assert {k: v for k, v in overrides.items() if k in settings['overrides']} == \
             settings['overrides'], path
     capsys.readouterr()
+
+
+def _deprecated_flags(command):
+    from tcsfm_ros.cli.arguments import DeprecatedFlagAction
+    parser = build_parser()
+    subcommands = next(a for a in parser._actions if a.dest == 'command').choices
+    return {option for action in subcommands[command]._actions
+            if isinstance(action, DeprecatedFlagAction) for option in action.option_strings}
+
+
+def _taught_command_lines(text, command):
+    """Return the ``tcsfm COMMAND ...`` runs of a markdown ``text``.
+
+    In a fenced block: to the end of the line (continued lines joined); in prose: to the end
+    of the inline code span it is in (which may go on over a line break).
+    """
+    found = []
+    for index, part in enumerate(text.split('```')):
+        if index % 2:  # a fenced block
+            found += re.findall(rf'tcsfm {command}\b.*', part.replace('\\\n', ' '))
+        else:
+            for span in re.findall(r'`([^`]+)`', part):
+                found += [' '.join(run.split()) for run in
+                          re.findall(rf'tcsfm {command}\b.*', span, flags=re.DOTALL)]
+    return found
+
+
+def test_the_docs_teach_the_one_name():
+    # The prose and examples (not the recorded outputs under docs/eval/) give the keys.
+    pages = [REPO_ROOT / 'README.md'] + sorted((REPO_ROOT / 'docs').glob('*.md'))
+    wrong = []
+    for command in ('eval', 'export'):
+        flags = _deprecated_flags(command)
+        assert flags, command
+        pattern = re.compile(r'(?<![\w-])(' + '|'.join(map(re.escape, flags)) + r')(?![\w-])')
+        for page in pages:
+            for line in _taught_command_lines(page.read_text(encoding='utf-8'), command):
+                wrong += [f'{page.name}: {found} in {line.strip()}'
+                          for found in pattern.findall(line)]
+    assert not wrong, '\n'.join(wrong)
+
+
+def test_the_docs_check_sees_a_deprecated_flag():
+    prose = 'run `tcsfm eval --model m.pt\n--window centred` now, not `--window` alone'
+    assert _taught_command_lines(prose, 'eval') == ['tcsfm eval --model m.pt --window centred']
+    block = '```sh\ntcsfm eval --model m.pt \\\n    --threads 1\ntcsfm replay b --threads 1\n```'
+    assert _taught_command_lines(block, 'eval') == ['tcsfm eval --model m.pt      --threads 1']
+    assert '--window' in _deprecated_flags('eval')
