@@ -49,7 +49,7 @@ def test_tcsfm_eval_shows_refine_beside_the_plain_mode(tiny_model, shared_data_d
     out = tmp_path / 'eval'
     argv = ['eval', '--model', str(tiny_model),
             '--kitti', str(shared_data_dir / 'data' / 'kitti_odometry'),
-            '--kitti-sequences', '06', '--modes', '4/4,4/4+refine', '--threads', '1',
+            '--kitti-sequences', '06', '--modes', '4/4,4/4+refine', '--set', 'inference.threads=1',
             '--out', str(out), '--quiet']
     assert main(argv) == 0
     result = json.loads((out / 'eval.json').read_text())

@@ -342,7 +342,7 @@ def test_tcsfm_eval_writes_the_tables(tiny_models, tiny_heldout, tmp_path, capsy
             '--kitti', str(data / 'kitti_odometry'), '--kitti-sequences', '06',
             '--depth', str(data / 'kitti_raw_depth'), '--modes', '1/1,4/4,4/4+pft',
             '--baselines', '--pft-frames', '3', '--set', 'pft.epochs=2', 'pft.average_last=1',
-            '--threads', '1', '--out', str(out), '--quiet']
+            'inference.threads=1', '--out', str(out), '--quiet']
     assert main(argv) == 0
     result = json.loads((out / 'eval.json').read_text())
     report = (out / 'eval.md').read_text()
@@ -425,7 +425,7 @@ def test_tcsfm_eval_with_only_a_pft_mode_reports_the_subset(tiny_models, tmp_pat
     argv = ['eval', '--model', str(tiny_models[4]),
             '--kitti', str(shared_dir() / 'data' / 'kitti_odometry'), '--modes', '4/4+pft',
             '--pft-frames', '3', '--set', 'pft.epochs=2', 'pft.average_last=1',
-            '--threads', '1', '--out', str(out), '--quiet']
+            'inference.threads=1', '--out', str(out), '--quiet']
     assert main(argv) == 0
     result = json.loads((out / 'eval.json').read_text())
     kitti = result['kitti']

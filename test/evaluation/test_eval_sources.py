@@ -81,7 +81,7 @@ def test_tcsfm_eval_reports_the_sources_per_mode(tiny_model, tmp_path):
     assert main(['eval', '--model', str(tiny_model), '--heldout', str(settings),
                  '--heldout-root', str(root), '--modes', '4/4', '--baselines',
                  '--set', 'geometry.mode=essential', 'geometry.step=road',
-                 '--threads', '1', '--out', str(out), '--quiet']) == 0
+                 'inference.threads=1', '--out', str(out), '--quiet']) == 0
     result = json.loads((out / 'eval.json').read_text())
     rows = result['heldout']['full']['rows']
     run = rows['4/4']['runs']['905']
