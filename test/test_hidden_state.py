@@ -189,6 +189,8 @@ ENTRY_POINTS = [
     ('tcsfm_ros.cli.train', ['--config', 'missing.yaml']),
     ('tcsfm_ros.ros.vo_node_main', ['--ros-args', '-p', 'model_path:=missing.pt']),
     ('tcsfm_ros.ros.bench_node', ['--driver', 'missing.json']),
+    # Any JSON file: writing the checkpoint imports torch before it reads the layout.
+    ('tcsfm_ros.evaluation.reference_weights', ['benchmarks/node.json', 'unused.pt']),
 ]
 
 

@@ -9,17 +9,22 @@ whole pipeline can be checked against the golden without the real weights::
 
     python -m tcsfm_ros.evaluation.reference_weights LAYOUT.json best_model.pt
 
-(``LAYOUT.json`` is ``tcsfm_checkpoint_layout.json`` of the reference folder).
+(``LAYOUT.json`` is ``tcsfm_checkpoint_layout.json`` of the reference folder). torch is
+imported where it is used, so that :func:`main` sets OpenMP's waiting policy before it loads.
 """
 
 import argparse
 import json
 from pathlib import Path
 import sys
-from typing import Dict, Iterable
+from typing import Dict, Iterable, TYPE_CHECKING
 
 import numpy as np
-import torch
+
+from tcsfm_ros.core.threads import prefer_passive_waiting
+
+if TYPE_CHECKING:  # for the annotations only: torch is imported where it is used
+    import torch
 
 _GOLDEN_GAMMA = np.uint64(0x9E3779B97F4A7C15)
 
@@ -34,7 +39,7 @@ def splitmix64_uniform(k: int, n: int) -> np.ndarray:
     return (z >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
 
 
-def fill_b_state_dict(entries: Iterable[dict]) -> Dict[str, torch.Tensor]:
+def fill_b_state_dict(entries: Iterable[dict]) -> Dict[str, 'torch.Tensor']:
     """Return fill B of every layout entry: float64 values rounded to float32 (int64 counters).
 
     Args:
@@ -42,6 +47,7 @@ def fill_b_state_dict(entries: Iterable[dict]) -> Dict[str, torch.Tensor]:
             ``shape``, ``fill_B_role``, ``fan_in``).
 
     """
+    import torch
     out = {}
     for entry in entries:
         k, shape, role = entry['k'], tuple(entry['shape']), entry['fill_B_role']
@@ -68,6 +74,7 @@ def write_authors_checkpoint(layout: dict, path) -> Path:
     ``optimizer``, ``best_val_loss``); there is no optimiser state (these weights were never
     trained). Load it with ``load_checkpoint(path, preset='authors_kitti')``.
     """
+    import torch
     networks = layout['networks']
     path = Path(path)
     torch.save({'epoch': 0,
@@ -78,7 +85,8 @@ def write_authors_checkpoint(layout: dict, path) -> Path:
 
 
 def main(argv=None) -> int:
-    """Command line: ``LAYOUT.json OUT.pt``."""
+    """Command line: ``LAYOUT.json OUT.pt``; OpenMP's waiting policy first, before torch loads."""
+    prefer_passive_waiting()
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('layout', help='tcsfm_checkpoint_layout.json')
     parser.add_argument('out', help='best_model.pt to write')
