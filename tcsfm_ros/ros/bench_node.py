@@ -66,6 +66,7 @@ def harness(spec_path) -> int:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CameraInfo, Image
 
+    from tcsfm_ros.data.bags.messages import stamp_ns
     from tcsfm_ros.ros import conversions
     from tcsfm_ros.ros.spinning import Spinner
     spec = json.loads(Path(spec_path).read_text())
@@ -81,7 +82,7 @@ def harness(spec_path) -> int:
     def on_odometry(serialized):  # raw: timed when its bytes arrive, before any parsing
         now = time.time_ns()
         stamp = conversions.from_cdr(serialized, 'nav_msgs/msg/Odometry', Odometry).header.stamp
-        received.setdefault(stamp.sec * 1_000_000_000 + stamp.nanosec, now)
+        received.setdefault(stamp_ns(stamp), now)
         arrived.set()
     odometry = node.create_subscription(Odometry, 'odom', on_odometry, reliable, raw=True)
     spinner = Spinner(context, [node]).start()

@@ -13,7 +13,6 @@ tracks what is queued, then publishes the frame a centred window holds back
 """
 
 from collections import deque
-import sys
 import time
 from typing import Optional
 
@@ -33,6 +32,7 @@ from tcsfm_ros.core.device import select_device
 from tcsfm_ros.core.platforms import apply_platform
 from tcsfm_ros.core.threads import apply_torch_threads, ThreadSettings
 from tcsfm_ros.core.tracker import Tracker, TrackerError
+from tcsfm_ros.data.bags.messages import stamp_ns
 from tcsfm_ros.data.bags.records import CAMERA_INFO_MSGTYPE
 from tcsfm_ros.pipeline import FAILED, Frame, FramePipeline, NON_FINITE, REJECTED, TRACKED
 from tcsfm_ros.ros import conversions
@@ -196,9 +196,9 @@ class VoNode(Node):
                                       f'last {self._waiting.maxlen} images until it arrives)',
                                       throttle_duration_sec=5.0)
             return
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         try:  # the frame keeps the camera current now, whatever arrives later
-            frame = self.pipeline.prepare(stamp_ns, *self.pipeline.decode(self._msgtype, msg),
+            frame = self.pipeline.prepare(stamp_ns(msg.header.stamp),
+                                          *self.pipeline.decode(self._msgtype, msg),
                                           tag=(msg.header.frame_id, received))
         except ValueError as error:
             self.counters.add('rejected')
@@ -292,9 +292,9 @@ class VoNode(Node):
 
 
 def main(args=None):
-    """Run the node until SIGINT/SIGTERM (``ros2 run tcsfm_ros vo_node``); see spinning.py."""
+    """Run the node until SIGINT/SIGTERM; see spinning.py.
+
+    The process is :mod:`tcsfm_ros.ros.vo_node_main` (``ros2 run tcsfm_ros vo_node``), which
+    sets OpenMP's waiting policy before this module loads torch, then calls this.
+    """
     return run_until_signal('vo_node', VoNode, (StartupError,), args)
-
-
-if __name__ == '__main__':
-    sys.exit(main())
