@@ -103,7 +103,7 @@ fi
 for stage in synthetic real; do
     tcsfm eval --model "$out/$stage/checkpoints/last.pt" --kitti "$data/kitti_odometry" \
         --kitti-sequences 01 --depth "$data/kitti_raw_depth" --modes "$modes" --baselines \
-        --device "$device" --threads "$threads" --quiet --out "$out/eval_$stage" "$@" \
+        --device "$device" --set inference.threads="$threads" --quiet --out "$out/eval_$stage" "$@" \
         > "$out/eval_$stage.log" 2>&1 || { tail -5 "$out/eval_$stage.log" >&2; exit 1; }
 done
 done_at=$(now)
