@@ -99,31 +99,11 @@ def harness(spec_path) -> int:
         handed[stamp] = time.time_ns()
         return stamp
 
-    deadline = time.monotonic() + 20
-    while (image_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0
-           or odometry.get_publisher_count() == 0) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)
-    latency_stamps = []
-    for image in frames[:spec['latency_frames']]:  # one frame in flight at a time
-        arrived.clear()
-        stamp = publish(image)
-        latency_stamps.append(stamp)
-        deadline = time.monotonic() + spec['timeout_s']
-        while stamp not in received and arrived.wait(max(0.0, deadline - time.monotonic())):
-            arrived.clear()
-        time.sleep(0.05)  # let the node finish publishing depth and path before the next one
-    period = 1.0 / spec['rate_hz']
-    sustained_stamps = []
-    start = time.monotonic()
-    for index, image in enumerate(frames[spec['latency_frames']:]):
-        time.sleep(max(0.0, start + index * period - time.monotonic()))
-        sustained_stamps.append(publish(image))
-    published_s = time.monotonic() - start
-    deadline = time.monotonic() + spec['drain_s']
-    while time.monotonic() < deadline and not all(s in received for s in sustained_stamps):
-        time.sleep(0.01)
-    time.sleep(0.3)
+    _wait_for_the_node(image_pub, info_pub, odometry)
+    latency_stamps = _one_in_flight(publish, frames[:spec['latency_frames']], received,
+                                    arrived, spec['timeout_s'])
+    sustained_stamps, published_s = _at_rate(publish, frames[spec['latency_frames']:],
+                                             received, spec['rate_hz'], spec['drain_s'])
     Path(spec['out']).write_text(json.dumps({
         'latency': [[s, received.get(s), handed[s]] for s in latency_stamps],
         'sustained': [[s, received.get(s)] for s in sustained_stamps],
@@ -132,6 +112,51 @@ def harness(spec_path) -> int:
     node.destroy_node()
     rclpy.shutdown(context=context)
     return 0
+
+
+def _wait_for_the_node(image_pub, info_pub, odometry, timeout_s: float = 20.0) -> None:
+    """Wait (at most ``timeout_s``) until vo_node subscribes to the camera and publishes odom."""
+    deadline = time.monotonic() + timeout_s
+    while (image_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0
+           or odometry.get_publisher_count() == 0) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # discovery of the other endpoints of the two processes settles
+
+
+def _one_in_flight(publish, frames, received, arrived, timeout_s: float):
+    """Publish each frame once the previous one's Odometry arrived; return their stamps (ns).
+
+    ``publish(image)`` returns the stamp; ``received`` fills (stamp -> receipt ns) and
+    ``arrived`` is set by the Odometry callback; each frame waits at most ``timeout_s``.
+    """
+    stamps = []
+    for image in frames:
+        arrived.clear()
+        stamp = publish(image)
+        stamps.append(stamp)
+        deadline = time.monotonic() + timeout_s
+        while stamp not in received and arrived.wait(max(0.0, deadline - time.monotonic())):
+            arrived.clear()
+        time.sleep(0.05)  # let the node finish publishing depth and path before the next one
+    return stamps
+
+
+def _at_rate(publish, frames, received, rate_hz: float, drain_s: float):
+    """Publish the frames at ``rate_hz``, then wait up to ``drain_s`` for their Odometry.
+
+    Returns ``(stamps ns, seconds the publishing took)``.
+    """
+    period, stamps = 1.0 / rate_hz, []
+    start = time.monotonic()
+    for index, image in enumerate(frames):
+        time.sleep(max(0.0, start + index * period - time.monotonic()))
+        stamps.append(publish(image))
+    published_s = time.monotonic() - start
+    deadline = time.monotonic() + drain_s
+    while time.monotonic() < deadline and not all(s in received for s in stamps):
+        time.sleep(0.01)
+    time.sleep(0.3)
+    return stamps, published_s
 
 
 def _bare_tracker_ms(spec, model):
