@@ -123,9 +123,7 @@ def fastest_exact(run, depth_tol: float = 1e-4, pose_tol: float = 1e-5) -> str:
 
 
 def backend_tables(section) -> List[str]:
-    """Return the markdown of the section."""
-    if 'skipped' in section:
-        return [f'Not run: {section["skipped"]}']
+    """Return the markdown of a section that ran (the report says why a skipped one did not)."""
     ref = section['reference']
     lines = [f'Threads per backend: {section["threads"]} intra-op, 1 inter-op. Reference: '
              f'{ref["what"]}, {ref["gflops_per_s"]:.1f} GFLOP/s (median; '

@@ -58,10 +58,6 @@ def node_command(model: Path, image_topic: str, info_topic: str, device: str) ->
             '-r', f'image:={image_topic}', '-r', f'camera_info:={info_topic}']
 
 
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
 def start_node(command: List[str], log_path: Path, timeout_s: float):
     """Start the node; return the process once it logged that it tracks (else DemoError)."""
     log = open(log_path, 'w', encoding='utf-8')

@@ -12,7 +12,8 @@ from typing import Any, Dict, List, Tuple
 import numpy as np
 
 from tcsfm_ros.data.bags import pose_msg_to_matrix
-from tcsfm_ros.demo.drive import base_T_camera, DEMO_FILES, DemoRun, RECORDED, stamp_ns
+from tcsfm_ros.data.bags.messages import stamp_ns
+from tcsfm_ros.demo.drive import base_T_camera, DEMO_FILES, DemoRun, RECORDED
 from tcsfm_ros.replay import (DepthPreviews, FrameRecord, GroundTruth, ReplayResult, RunInfo,
                               TOPICS, write_results)
 
@@ -29,7 +30,7 @@ def _write_bag(run: DemoRun, live) -> Tuple[Dict[int, Any], Dict[int, Any], Dict
     decoded = []
     for message in live.messages:
         msg = writer.store.deserialize_cdr(message.data, message.msgtype)
-        decoded.append((stamp_ns(msg.header), message, msg))
+        decoded.append((stamp_ns(msg.header.stamp), message, msg))
     order = {topic: number for number, topic in enumerate(RECORDED)}
     decoded.sort(key=lambda item: (item[0], order[item[1].topic]))
     odometry: Dict[int, Any] = {}

@@ -292,9 +292,9 @@ class VoNode(Node):
 
 
 def main(args=None):
-    """Run the node until SIGINT/SIGTERM; see spinning.py.
-
-    The process is :mod:`tcsfm_ros.ros.vo_node_main` (``ros2 run tcsfm_ros vo_node``), which
-    sets OpenMP's waiting policy before this module loads torch, then calls this.
-    """
+    """Run the node until SIGINT/SIGTERM (spinning.py), called by :mod:`.vo_node_main`."""
     return run_until_signal('vo_node', VoNode, (StartupError,), args)
+
+
+if __name__ == '__main__':  # torch is loaded already: too late for OpenMP's waiting policy
+    raise SystemExit('run: ros2 run tcsfm_ros vo_node (or python -m tcsfm_ros.ros.vo_node_main)')
