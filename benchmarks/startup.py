@@ -311,9 +311,9 @@ def render(results: dict) -> str:
              'loopback-only namespace (`unshare -rn`, `lo` up, Fast DDS) with a camera '
              f'publishing rgb8 613x185 at {CAMERA_HZ:g} Hz from before the node starts; the '
              "time is from just before the node's Popen to the first Odometry received. The "
-             "node always runs Fast DDS's defaults; two camera variants: the defaults, and a "
-             'camera whose participant announces itself every 0.5 s (a Fast DDS profile of '
-             'the camera process alone, `leaseAnnouncement`).']
+             "node always runs Fast DDS's defaults; the camera runs them too or announces its "
+             'participant more often (a Fast DDS profile of the camera process alone, '
+             "`leaseAnnouncement`), as each table's title says."]
     for dds, models in results['summary'].items():
         lines += ['', f'## {dds}', '',
                   '| model | cache | first Odometry s: median (min-max) | imports | model load '
@@ -342,7 +342,14 @@ def render(results: dict) -> str:
               "only from the camera's next periodic announcement (3 s apart; the first one "
               'about 3.5 s after the camera started, so about 3.6 s after the Popen here): two '
               'bare rclpy processes in this namespace show the same, and a camera announcing '
-              'every 0.5 s removes it. It is DDS, not the node.', '', 'Models:', '']
+              'every 0.5 s removes it. It is DDS, not the node.']
+    leads = sorted({r.get('camera_lead_s', 0.0) for r in results['runs']} - {0.0})
+    if leads:
+        lines[-1] += (f' In the tables "the camera running S s before the node starts" '
+                      f'(`--camera-lead`, here {", ".join(f"{v:g}" for v in leads)} s) the '
+                      "camera's driver has run for a while when the node's process starts, as "
+                      'when a node restarts on a robot; in the others they start together.')
+    lines += ['', 'Models:', '']
     lines += [f'* {m["label"]}: {m["what"]}' for m in results['models']]
     lines += ['', 'The backends line of the last warm start of each model:', '']
     for model in GOALS_S:
