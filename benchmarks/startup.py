@@ -337,12 +337,14 @@ def render(results: dict) -> str:
               'when the backends were ready (its subscriptions are created right after); image '
               "sub. matched is when the camera's publisher matched the node's image "
               'subscription (Fast DDS discovery), since the Popen. DDS waits: starts whose '
-              f'subscription matched more than {DDS_WAIT_S:g} s after the node was ready. With '
-              "Fast DDS's defaults the new participant (the node) often learns of the camera "
-              "only from the camera's next periodic announcement (3 s apart; the first one "
-              'about 3.5 s after the camera started, so about 3.6 s after the Popen here): two '
-              'bare rclpy processes in this namespace show the same, and a camera announcing '
-              'every 0.5 s removes it. It is DDS, not the node.']
+              f'subscription matched more than {DDS_WAIT_S:g} s after the node was ready.']
+    if any(_dds_wait(run) for run in results['runs']):
+        lines[-1] += (" With Fast DDS's defaults the new participant (the node) sometimes learns "
+                      "of the camera only from the camera's next periodic announcement (3 s "
+                      'apart): two bare rclpy processes in this namespace show the same, and a '
+                      'camera announcing every 0.5 s removes it. It is DDS, not the node.')
+    else:
+        lines[-1] += ' No start of this run waited for DDS discovery.'
     leads = sorted({r.get('camera_lead_s', 0.0) for r in results['runs']} - {0.0})
     if leads:
         lines[-1] += (f' In the tables "the camera running S s before the node starts" '
