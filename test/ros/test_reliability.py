@@ -44,7 +44,8 @@ from tcsfm_ros.ros.spinning import Spinner  # noqa: E402
 from tcsfm_ros.ros.vo_node import VoNode  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from waiting import until as _until  # noqa: E402,I100
+from processes import run_side_by_side  # noqa: E402,I100
+from waiting import until as _until  # noqa: E402
 
 HEIGHT, WIDTH = 32, 96
 INTRINSICS = Intrinsics(50.0, 50.0, 47.5, 15.5, WIDTH, HEIGHT)
@@ -624,25 +625,8 @@ def refused_starts(checkpoint, tmp_path_factory):
     marker, evil = folder / 'marker', folder / 'evil.pt'
     torch.save({'format': 'tcsfm_ros.checkpoint', 'payload': _WritesMarker(marker)}, evil)
     commands['malicious_checkpoint'] = ['-p', f'model_path:={evil}']
-    processes = {}
-    ends = {}
-    try:
-        for case, arguments in commands.items():
-            processes[case] = subprocess.Popen([VO_NODE, '--ros-args', *arguments],
-                                               stdout=subprocess.PIPE,
-                                               stderr=subprocess.PIPE, text=True)
-        for case, process in processes.items():
-            try:
-                stdout, stderr = process.communicate(timeout=60)
-            except subprocess.TimeoutExpired:  # it did not refuse: that case's test fails
-                process.kill()
-                stdout, stderr = process.communicate()
-            ends[case] = (process.returncode, stdout, stderr)
-    finally:
-        for process in processes.values():
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
+    ends = run_side_by_side({case: [VO_NODE, '--ros-args', *arguments]
+                             for case, arguments in commands.items()})
     return ends, marker, evil
 
 

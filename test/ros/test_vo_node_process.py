@@ -14,6 +14,9 @@ pytest.importorskip('rclpy')
 from tcsfm_ros.core.checkpoint import build_networks, save_checkpoint  # noqa: E402,I100
 from tcsfm_ros.core.config import Config, ModelConfig  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from processes import run_side_by_side  # noqa: E402,I100
+
 MODEL = ModelConfig(image_height=64, image_width=192, encoder_width=16,
                     egomotion_channels=(16, 16, 32, 32, 64, 64, 64))
 VO_NODE = str(Path(sys.executable).with_name('vo_node'))
@@ -80,27 +83,14 @@ def refused(checkpoint):
     Independent processes that stop at start-up: together they take about the time of the
     slowest pair on two cores instead of the sum.
     """
-    processes, ends = {}, {}
-    try:
-        for argument, _ in INVALID:
-            arguments = ['-p', argument]
-            if not argument.startswith('model_path'):
-                arguments += ['-p', f'model_path:={checkpoint}']
-            processes[argument] = subprocess.Popen(
-                [VO_NODE, '--ros-args', *arguments], stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE, text=True)
-        for argument, process in processes.items():
-            try:
-                _, stderr = process.communicate(timeout=60)
-            except subprocess.TimeoutExpired:  # it did not refuse: that case's test fails
-                process.kill()
-                _, stderr = process.communicate()
-            ends[argument] = (process.returncode, stderr)
-    finally:
-        for process in processes.values():
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
+    commands = {}
+    for argument, _ in INVALID:
+        arguments = ['-p', argument]
+        if not argument.startswith('model_path'):
+            arguments += ['-p', f'model_path:={checkpoint}']
+        commands[argument] = [VO_NODE, '--ros-args', *arguments]
+    ends = {argument: (status, stderr) for argument, (status, _, stderr)
+            in run_side_by_side(commands).items()}
     return ends
 
 
