@@ -394,14 +394,16 @@ class Tracker:
             # and the refinement, before the integration; free returns it unchanged.
             previous_T_camera, motion = self._prior.apply(previous_T_camera)
         self._odom_T_camera = self._odom_T_camera @ previous_T_camera
-        self._previous = frame
+        # The window keeps the networks' view of this frame as the next one's source; the
+        # caller's record leaves with the estimate (not held, with its images, one frame more).
+        self._previous, tag, frame.tag = frame, frame.tag, None
         odom_T_base = self._odom_T_camera @ np.linalg.inv(self.base_T_camera)
         estimate = Estimate(
             stamp_ns=frame.stamp_ns, index=self._processed, odom_T_base=odom_T_base,
             odom_T_camera=self._odom_T_camera.copy(), previous_T_camera=previous_T_camera,
             depth=depth_m, intrinsics=frame.intrinsics,
             scale=scale, scale_source=scale_source, quality=quality,
-            was_mono=frame.was_mono, timings_ms=timings, tag=frame.tag, **refined, **motion,
+            was_mono=frame.was_mono, timings_ms=timings, tag=tag, **refined, **motion,
             **hybrid)
         self._processed += 1
         return estimate
